@@ -1,0 +1,21 @@
+"""Errors a user can act on: each names the file, key or value at fault and how to fix it."""
+
+
+class DinoWMError(Exception):
+    """Base class: the message is meant for the user, printed without a traceback by recipes."""
+
+
+class ConfigError(DinoWMError, ValueError):
+    """A config value has the wrong type or range. The message names the key."""
+
+
+class DataError(DinoWMError):
+    """A dataset or latent cache on disk is missing, incomplete or corrupt. The message names the path."""
+
+
+class CheckpointError(DinoWMError):
+    """A checkpoint or weights file cannot be used. The message names the path."""
+
+
+class WeightsUnavailableError(DinoWMError):
+    """Pre-trained weights cannot be fetched (offline) and no local file was given."""

@@ -1,0 +1,119 @@
+"""ViT predictor over patch tokens with a frame-level causal mask (DINO-WM, Sec. 3.2).
+
+Tokens of frame ``t`` attend to every token of frames ``<= t``; no patchify, learned absolute
+position embedding over ``num_frames * num_patches`` slots, pre-LN blocks, fused attention.
+"""
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+
+def frame_causal_mask(num_frames: int, num_patches: int, device=None) -> torch.Tensor:
+    """Boolean ``(T*P, T*P)`` mask, True where a query token may attend to a key token.
+
+    Examples:
+        >>> frame_causal_mask(2, 1)
+        tensor([[ True, False],
+                [ True,  True]])
+    """
+    frame = torch.arange(num_frames * num_patches, device=device) // num_patches
+    return frame[:, None] >= frame[None, :]
+
+
+class Attention(nn.Module):
+    def __init__(self, dim: int, heads: int, dim_head: int, dropout: float):
+        super().__init__()
+        self.heads, self.dropout = heads, dropout
+        inner = heads * dim_head
+        self.norm = nn.LayerNorm(dim)
+        self.to_qkv = nn.Linear(dim, inner * 3, bias=False)
+        self.to_out = nn.Sequential(nn.Linear(inner, dim), nn.Dropout(dropout))
+
+    def _split(self, t: torch.Tensor) -> torch.Tensor:  # (B, N, h*d) -> (B, h, N, d)
+        b, n, _ = t.shape
+        return t.view(b, n, self.heads, -1).transpose(1, 2)
+
+    def forward(self, x: torch.Tensor, mask: torch.Tensor | None, query_last: int = 0) -> torch.Tensor:
+        """``query_last > 0`` computes outputs only for the last ``query_last`` tokens."""
+        h = self.norm(x)
+        if query_last:
+            w_q, w_kv = self.to_qkv.weight.split([self.to_qkv.out_features // 3, 2 * self.to_qkv.out_features // 3])
+            q = F.linear(h[:, -query_last:], w_q)
+            k, v = F.linear(h, w_kv).chunk(2, dim=-1)
+        else:
+            q, k, v = self.to_qkv(h).chunk(3, dim=-1)
+        out = F.scaled_dot_product_attention(
+            self._split(q), self._split(k), self._split(v),
+            attn_mask=mask, dropout_p=self.dropout if self.training else 0.0,
+        )  # (B, h, Nq, d)
+        b, _, n, _ = out.shape
+        return self.to_out(out.transpose(1, 2).reshape(b, n, -1))
+
+
+class FeedForward(nn.Module):
+    def __init__(self, dim: int, hidden: int, dropout: float):
+        super().__init__()
+        self.net = nn.Sequential(
+            nn.LayerNorm(dim), nn.Linear(dim, hidden), nn.GELU(), nn.Dropout(dropout),
+            nn.Linear(hidden, dim), nn.Dropout(dropout),
+        )
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.net(x)
+
+
+class CausalFramePredictor(nn.Module):
+    """Predicts the next frame's tokens for every frame slot of a history window.
+
+    Args:
+        dim: token width (visual + proprio + action embedding dims, 404 in the paper).
+        num_patches: patches per frame.
+        num_frames: history length H (slots of the position embedding).
+
+    Examples:
+        >>> net = CausalFramePredictor(dim=8, num_patches=4, num_frames=3, depth=1, heads=2, dim_head=4, mlp_dim=16)
+        >>> net(torch.randn(5, 3, 4, 8)).shape
+        torch.Size([5, 3, 4, 8])
+    """
+
+    def __init__(
+        self, dim: int, num_patches: int, num_frames: int, depth: int = 6, heads: int = 16,
+        dim_head: int = 64, mlp_dim: int = 2048, dropout: float = 0.1, emb_dropout: float = 0.0,
+    ):
+        super().__init__()
+        self.num_patches, self.num_frames = num_patches, num_frames
+        self.pos_embedding = nn.Parameter(torch.randn(1, num_frames * num_patches, dim))
+        self.emb_dropout = nn.Dropout(emb_dropout)
+        self.layers = nn.ModuleList(
+            nn.ModuleList([Attention(dim, heads, dim_head, dropout), FeedForward(dim, mlp_dim, dropout)])
+            for _ in range(depth)
+        )
+        self.norm = nn.LayerNorm(dim)
+        self.register_buffer("mask", frame_causal_mask(num_frames, num_patches), persistent=False)
+
+    def forward(self, tokens: torch.Tensor, last_frame_only: bool = False) -> torch.Tensor:
+        """``tokens`` ``(B, T, P, D)`` with ``T <= num_frames`` -> predictions ``(B, T, P, D)``.
+
+        ``last_frame_only=True`` returns ``(B, 1, P, D)``, the last slot's prediction, skipping the
+        final layer's queries for earlier slots (which the causal mask makes irrelevant to it).
+        """
+        b, t, p, d = tokens.shape
+        if t > self.num_frames or p != self.num_patches:
+            raise ValueError(
+                f"predictor built for <= {self.num_frames} frames of {self.num_patches} patches, got {t} x {p}"
+            )
+        n = t * p
+        x = self.emb_dropout(tokens.reshape(b, n, d) + self.pos_embedding[:, :n])
+        mask = self.mask[:n, :n]
+        last = len(self.layers) - 1
+        for i, (attn, ff) in enumerate(self.layers):
+            if last_frame_only and i == last:
+                # The last frame attends to all frames: no mask needed for its queries.
+                x = x[:, -p:] + attn(x, None, query_last=p)
+            else:
+                x = x + attn(x, mask)
+            x = x + ff(x)
+        x = self.norm(x)
+        return x.view(b, -1, p, d)

@@ -1,0 +1,114 @@
+"""DINO-WM: frozen-encoder latents + action/proprio embeddings + causal frame predictor.
+
+One class, one method per use: :meth:`tokens` builds predictor input, :meth:`loss` trains it by
+teacher forcing, :meth:`predict_next` advances a latent history by one frame for planning.
+"""
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from dinowm_rl.models.predictor import CausalFramePredictor
+
+
+@dataclass
+class WorldModelConfig:
+    """Sizes of the trainable parts; the paper's values are the defaults."""
+
+    emb_dim: int = 384  # encoder latent width (ViT-S/14: 384)
+    num_patches: int = 196  # patches per frame (196 px / 14 = 14 x 14)
+    history: int = 3  # H, frames of context
+    action_dim: int = 10  # one action token = frameskip x raw action dim (PushT: 5 x 2)
+    proprio_dim: int = 4  # raw proprio dim (PushT: agent xy + velocity)
+    action_emb_dim: int = 10
+    proprio_emb_dim: int = 10
+    depth: int = 6
+    heads: int = 16
+    dim_head: int = 64
+    mlp_dim: int = 2048
+    dropout: float = 0.1
+    emb_dropout: float = 0.0
+
+    @property
+    def token_dim(self) -> int:
+        return self.emb_dim + self.proprio_emb_dim + self.action_emb_dim
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+class StepEmbedding(nn.Module):
+    """One linear map per time step (a kernel-1 Conv1d): ``(B, T, in) -> (B, T, out)``."""
+
+    def __init__(self, in_dim: int, out_dim: int):
+        super().__init__()
+        self.proj = nn.Conv1d(in_dim, out_dim, kernel_size=1)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.proj(x.transpose(1, 2)).transpose(1, 2)
+
+
+class DinoWorldModel(nn.Module):
+    """Latent dynamics on patch features.
+
+    Visual latents are ``(B, T, P, E)``; raw proprio ``(B, T, p)``; action tokens ``(B, T, A)``
+    (normalised). The modelled latent of a frame is ``[visual E | proprio embedding]``.
+
+    Examples:
+        >>> cfg = WorldModelConfig(emb_dim=8, num_patches=4, depth=1, heads=2, dim_head=4, mlp_dim=16)
+        >>> wm = DinoWorldModel(cfg)
+        >>> z, p, a = torch.randn(2, 4, 4, 8), torch.randn(2, 4, 4), torch.randn(2, 4, 10)
+        >>> wm.loss(z, p, a)["loss"].shape
+        torch.Size([])
+    """
+
+    def __init__(self, config: WorldModelConfig):
+        super().__init__()
+        self.config = config
+        self.action_encoder = StepEmbedding(config.action_dim, config.action_emb_dim)
+        self.proprio_encoder = StepEmbedding(config.proprio_dim, config.proprio_emb_dim)
+        self.predictor = CausalFramePredictor(
+            dim=config.token_dim, num_patches=config.num_patches, num_frames=config.history,
+            depth=config.depth, heads=config.heads, dim_head=config.dim_head,
+            mlp_dim=config.mlp_dim, dropout=config.dropout, emb_dropout=config.emb_dropout,
+        )
+
+    def embed_proprio(self, proprio: torch.Tensor) -> torch.Tensor:
+        return self.proprio_encoder(proprio)
+
+    def tokens(self, visual: torch.Tensor, proprio_emb: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+        """``[visual | proprio_emb | action_emb]`` per patch: ``(B, T, P, E + 2 * 10)``."""
+        p = visual.shape[2]
+        act = self.action_encoder(action)  # (B, T, 10)
+        extra = torch.cat([proprio_emb, act], dim=-1).unsqueeze(2).expand(-1, -1, p, -1)
+        return torch.cat([visual, extra.to(visual.dtype)], dim=-1)
+
+    def loss(self, visual: torch.Tensor, proprio: torch.Tensor, action: torch.Tensor) -> dict[str, torch.Tensor]:
+        """Teacher-forced next-frame MSE on a window of ``H + 1`` frames (action dims excluded)."""
+        h = self.config.history
+        if visual.shape[1] != h + 1:
+            raise ValueError(f"loss expects windows of history + 1 = {h + 1} frames, got {visual.shape[1]}")
+        proprio_emb = self.embed_proprio(proprio)  # (B, H+1, 10)
+        pred = self.predictor(self.tokens(visual[:, :h], proprio_emb[:, :h], action[:, :h]))
+        e = self.config.emb_dim
+        target_visual = visual[:, 1:].detach()
+        target_proprio = proprio_emb[:, 1:].detach()
+        pe = self.config.proprio_emb_dim
+        visual_loss = F.mse_loss(pred[..., :e], target_visual)
+        # Every patch carries the proprio embedding, so every patch's proprio output is supervised.
+        proprio_loss = F.mse_loss(pred[..., e : e + pe], target_proprio.unsqueeze(2).expand(-1, -1, pred.shape[2], -1))
+        # Equal to one MSE over the (visual + proprio) feature axis of every token, as the paper.
+        loss = (visual_loss * e + proprio_loss * pe) / (e + pe)
+        return {"loss": loss, "visual_loss": visual_loss.detach(), "proprio_loss": proprio_loss.detach()}
+
+    def predict_next(
+        self, visual: torch.Tensor, proprio_emb: torch.Tensor, action: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Next frame's latent from a history ``(B, T, ...)``, ``T <= H``: ``(B, P, E), (B, 10)``."""
+        pred = self.predictor(self.tokens(visual, proprio_emb, action), last_frame_only=True)[:, 0]
+        e = self.config.emb_dim
+        # Proprio is read from the first patch's slot, as the reference does.
+        return pred[..., :e], pred[:, 0, e : e + self.config.proprio_emb_dim]
