@@ -1,0 +1,173 @@
+"""Offline trajectories on disk: generation with a scripted explorer, and loading.
+
+A dataset folder is a TorchRL ``LazyMemmapStorage`` dump with one row per frame::
+
+    episode (int64)  step (int64)  pixels (uint8, S x S x 3)  action (float32, a)  proprio  state
+
+Row ``t`` of an episode holds frame ``t`` and the raw action taken there; each episode has
+``steps + 1`` frames, and its last row's action is zero padding (``step == steps``).
+The folder is built under a temporary name and renamed only once complete, with
+``COMPLETE.json`` (the generation spec and counts) written last.
+"""
+from __future__ import annotations
+
+import logging
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+from tensordict import TensorDict
+from torchrl.data import LazyMemmapStorage
+from tqdm.auto import tqdm
+
+from dinowm_rl.data.atomic import COMPLETE_MARKER, read_complete_marker, staged_directory, write_json_atomic
+from dinowm_rl.envs import ENVS
+from dinowm_rl.errors import DataError
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class DatasetSpec:
+    """Everything that determines a generated dataset; equal specs give identical datasets."""
+
+    env: str
+    n_episodes: int
+    steps: int  # actions per episode (frames = steps + 1)
+    seed: int
+    render_size: int
+    env_options: dict = field(default_factory=dict)
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+def collect_episode(env, explorer, steps: int) -> TensorDict:
+    """Roll the explorer for ``steps`` actions; returns ``steps + 1`` rows (see module doc)."""
+    td = env.reset()
+    frames, proprios, states, actions = [td["pixels"]], [td["proprio"]], [td["state"]], []
+    for _ in range(steps):
+        action = torch.as_tensor(explorer(env), dtype=torch.float32)
+        td = env.step(td.set("action", action))["next"]
+        actions.append(action)
+        frames.append(td["pixels"])
+        proprios.append(td["proprio"])
+        states.append(td["state"])
+    actions.append(torch.zeros_like(actions[0]))  # padding row for the final frame
+    n = steps + 1
+    return TensorDict(
+        {
+            "step": torch.arange(n),
+            "pixels": torch.stack(frames),  # (n, S, S, 3) uint8
+            "action": torch.stack(actions),  # (n, a)
+            "proprio": torch.stack(proprios),  # (n, p)
+            "state": torch.stack(states),  # (n, s)
+        },
+        batch_size=[n],
+    )
+
+
+def generate_dataset(spec: DatasetSpec, path: Path, progress: bool = True) -> "TrajectoryDataset":
+    """Generate ``spec`` into ``path`` (reusing it if a complete dataset with the same spec is there)."""
+    path = Path(path)
+    existing = read_complete_marker(path)
+    if existing is not None:
+        if existing.get("spec") == spec.to_dict():
+            log.info("reusing dataset %s", path)
+            return TrajectoryDataset(path)
+        raise DataError(
+            f"dataset folder {str(path)!r} holds a different dataset (spec {existing.get('spec')}); "
+            f"delete it or choose another `data.dir`."
+        )
+    env_cls = ENVS.get(spec.env)
+    env = env_cls(render_size=spec.render_size, **spec.env_options)
+    rows = spec.n_episodes * (spec.steps + 1)
+    seeds = np.random.SeedSequence(spec.seed).generate_state(spec.n_episodes)  # one seed per episode
+    moved = 0
+    with staged_directory(path) as tmp:
+        storage = LazyMemmapStorage(rows, scratch_dir=tmp)
+        for ep in tqdm(range(spec.n_episodes), desc=f"collect {spec.env}", disable=not progress, unit="ep"):
+            env.set_seed(int(seeds[ep]))
+            explorer = env_cls.make_explorer(np.random.default_rng(int(seeds[ep])))
+            data = collect_episode(env, explorer, spec.steps)
+            data["episode"] = torch.full((spec.steps + 1,), ep, dtype=torch.int64)
+            start = ep * (spec.steps + 1)
+            storage.set(torch.arange(start, start + spec.steps + 1), data)
+            moved += int(_object_moved(env_cls, data["state"]))
+        storage.dumps(tmp)
+        write_json_atomic(
+            tmp / COMPLETE_MARKER,
+            {"spec": spec.to_dict(), "rows": rows, "episodes_moving_object": moved},
+        )
+    log.info("dataset %s: %d episodes, %d frames; object moved in %d", path, spec.n_episodes, rows, moved)
+    return TrajectoryDataset(path)
+
+
+def _object_moved(env_cls, states: torch.Tensor) -> bool:
+    """Whether an episode changed the manipulated object (a data-quality statistic only)."""
+    moved = getattr(env_cls, "object_moved", None)
+    return bool(moved(states[0].numpy(), states[-1].numpy())) if moved else False
+
+
+class TrajectoryDataset:
+    """Read-only view of a complete dataset folder (memory-mapped, nothing loaded eagerly).
+
+    Examples:
+        >>> ds = TrajectoryDataset("data/pusht-quick")  # doctest: +SKIP
+        >>> ds.episode_starts[:2], ds.pixels.shape  # doctest: +SKIP
+    """
+
+    def __init__(self, path: str | Path):
+        self.path = Path(path)
+        meta = read_complete_marker(self.path)
+        if meta is None:
+            hint = (
+                "it was never generated or its generation was interrupted"
+                if not self.path.exists() or not (self.path / COMPLETE_MARKER).exists()
+                else f"its {COMPLETE_MARKER} is unreadable"
+            )
+            raise DataError(
+                f"no complete dataset at {str(self.path)!r} ({hint}). Generate it with "
+                f"`python recipes/dinowm_pusht.py` (stage `generate`) or point `data.dir` elsewhere."
+            )
+        self.meta = meta
+        self.spec = DatasetSpec(**meta["spec"])
+        storage = LazyMemmapStorage(meta["rows"])
+        try:
+            storage.loads(self.path)
+            self.data = storage[: meta["rows"]]
+        except Exception as err:
+            raise DataError(
+                f"dataset at {str(self.path)!r} is corrupt ({type(err).__name__}: {err}); delete the folder "
+                f"and generate it again."
+            ) from None
+        steps = self.spec.steps
+        self.episode_len = steps + 1  # frames per episode
+        self.n_episodes = self.spec.n_episodes
+        self.episode_starts = torch.arange(self.n_episodes) * self.episode_len
+
+    @property
+    def pixels(self) -> torch.Tensor:
+        return self.data["pixels"]
+
+    @property
+    def actions(self) -> torch.Tensor:
+        return self.data["action"]
+
+    @property
+    def proprio(self) -> torch.Tensor:
+        return self.data["proprio"]
+
+    @property
+    def states(self) -> torch.Tensor:
+        return self.data["state"]
+
+    def fingerprint(self) -> str:
+        import hashlib
+        import json
+
+        return hashlib.sha256(json.dumps(self.meta["spec"], sort_keys=True).encode()).hexdigest()[:12]
+
+    def __len__(self) -> int:
+        return self.meta["rows"]

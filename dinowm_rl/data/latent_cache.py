@@ -1,0 +1,85 @@
+"""Every dataset frame encoded once, stored on disk, reused across epochs and runs.
+
+The cache lives in ``<dataset>/latents/<key>/`` where ``key`` names the encoder, its exact weights
+(file digest, hub URL or random seed) and resolution, so a different encoder never reads another's
+latents. Latents are stored as float16 ``(N, P, E)`` memmaps (half the disk; DINOv2's final-norm
+features are O(1-10), well inside float16's range) and read back as float32.
+"""
+from __future__ import annotations
+
+import logging
+from pathlib import Path
+
+import torch
+from tensordict import MemoryMappedTensor
+from tqdm.auto import tqdm
+
+from dinowm_rl.data.atomic import COMPLETE_MARKER, read_complete_marker, staged_directory, write_json_atomic
+from dinowm_rl.data.dataset import TrajectoryDataset
+from dinowm_rl.encoders.base import FrozenEncoder
+from dinowm_rl.errors import DataError
+
+log = logging.getLogger(__name__)
+LATENTS_FILE = "latents.memmap"
+
+
+class LatentCache:
+    """Memory-mapped encoder latents aligned row-for-row with a :class:`TrajectoryDataset`."""
+
+    def __init__(self, path: Path):
+        self.path = Path(path)
+        meta = read_complete_marker(self.path)
+        if meta is None:
+            raise DataError(
+                f"latent cache {str(self.path)!r} is missing or incomplete (interrupted encoding?); "
+                f"delete that folder and the next run re-encodes the dataset."
+            )
+        self.meta = meta
+        shape = torch.Size(meta["shape"])
+        file = self.path / LATENTS_FILE
+        expected = shape.numel() * 2
+        if not file.is_file() or file.stat().st_size != expected:
+            raise DataError(
+                f"latent cache file {str(file)!r} is missing or has the wrong size "
+                f"(expected {expected} bytes for {tuple(shape)} float16); delete {str(self.path)!r} to rebuild it."
+            )
+        self.latents = MemoryMappedTensor.from_filename(file, dtype=torch.float16, shape=shape)
+
+    def __getitem__(self, rows: torch.Tensor) -> torch.Tensor:
+        """Latents of ``rows`` (any shape) as float32 ``(*rows.shape, P, E)``."""
+        flat = self.latents[rows.reshape(-1)]
+        return flat.float().view(*rows.shape, *self.latents.shape[1:])
+
+    @property
+    def shape(self) -> torch.Size:
+        return self.latents.shape
+
+
+def cache_path(dataset: TrajectoryDataset, encoder: FrozenEncoder) -> Path:
+    return dataset.path / "latents" / encoder.info.cache_key()
+
+
+@torch.no_grad()
+def build_latent_cache(
+    dataset: TrajectoryDataset, encoder: FrozenEncoder, batch_size: int = 64, progress: bool = True
+) -> LatentCache:
+    """Encode every frame of ``dataset`` with ``encoder`` unless a complete cache already exists."""
+    path = cache_path(dataset, encoder)
+    if read_complete_marker(path) is not None:
+        log.info("reusing latent cache %s", path)
+        return LatentCache(path)
+    n = len(dataset)
+    shape = (n, encoder.num_patches, encoder.emb_dim)
+    with staged_directory(path) as tmp:
+        out = MemoryMappedTensor.empty(shape, dtype=torch.float16, filename=tmp / LATENTS_FILE)
+        for i in tqdm(range(0, n, batch_size), desc=f"encode {encoder.info.name}", disable=not progress, unit="batch"):
+            frames = dataset.pixels[i : i + batch_size]
+            out[i : i + frames.shape[0]] = encoder(frames).to(torch.float16)
+        del out
+        info = encoder.info
+        write_json_atomic(
+            tmp / COMPLETE_MARKER,
+            {"shape": list(shape), "encoder": info.name, "weights_id": info.weights_id,
+             "resolution": info.resolution, "dataset": dataset.fingerprint()},
+        )
+    return LatentCache(path)
