@@ -173,8 +173,13 @@ class PushTEnv(EnvBase):
         # pymunk's damping is the fraction of velocity *kept* per second: 0 zeroes the block's
         # velocity each substep, so it moves only while pushed (quasi-static, as in the reference).
         space.damping = 0.0
-        for a, b in WALL_SEGMENTS:
-            space.add(pymunk.Segment(space.static_body, a, b, WALL_RADIUS))
+        # The reference's walls are 2 px-radius segments, through which a block squeezed by the
+        # (infinitely strong) kinematic pusher tunnels out of view; colliding with 100 px thick
+        # slabs whose inner faces coincide with the drawn walls keeps it on the canvas.
+        lo, hi, t = 5.0 + WALL_RADIUS, 506.0 - WALL_RADIUS, 100.0
+        for x0, y0, x1, y1 in ((lo - t, lo - t, lo, hi + t), (hi, lo - t, hi + t, hi + t),
+                               (lo - t, lo - t, hi + t, lo), (lo - t, hi, hi + t, hi + t)):
+            space.add(pymunk.Poly(space.static_body, [(x0, y0), (x1, y0), (x1, y1), (x0, y1)]))
 
         agent = pymunk.Body(body_type=pymunk.Body.KINEMATIC)
         agent_shape = pymunk.Circle(agent, AGENT_RADIUS)
@@ -419,7 +424,17 @@ class PushTExplorer:
         # contact point uniform along the T's outline (edge chosen by length)
         edges = np.roll(T_OUTLINE, -1, axis=0) - T_OUTLINE
         lengths = np.linalg.norm(edges, axis=1)
-        i = rng.choice(len(edges), p=lengths / lengths.sum())
+        bx, by, ba = float(state[2]), float(state[3]), float(state[4])
+        centroid = _to_world(np.array([[0.0, 45.0]]), bx, by, ba)[0]
+        to_centre = WORLD_SIZE / 2 - centroid
+        near_wall = min(centroid.min(), WORLD_SIZE - centroid.max()) < 150.0
+        for _ in range(8):
+            i = rng.choice(len(edges), p=lengths / lengths.sum())
+            push_dir = -_to_world(T_OUTLINE_NORMALS[i][None], 0.0, 0.0, ba)[0]
+            # near a wall, mostly refuse pushes towards it: blocks jammed against walls teach
+            # the model little and can be squeezed out of view
+            if not near_wall or push_dir @ to_centre > 0 or rng.random() < 0.2:
+                break
         self._contact_local = T_OUTLINE[i] + rng.uniform(0.05, 0.95) * edges[i]
         self._normal_local = T_OUTLINE_NORMALS[i]
         self._standoff = AGENT_RADIUS + rng.uniform(4.0, 20.0)
@@ -436,7 +451,8 @@ class PushTExplorer:
         c, s = math.cos(slant), math.sin(slant)
         direction = -np.array([c * normal[0] - s * normal[1], s * normal[0] + c * normal[1]])
         start = contact + normal * AGENT_RADIUS
-        self._waypoint = start + direction * rng.uniform(25.0, 90.0)
+        # stop pushes short of the walls, where the block would be jammed
+        self._waypoint = np.clip(start + direction * rng.uniform(25.0, 90.0), 50.0, WORLD_SIZE - 50.0)
         self._phase = "push"
         self._steps_left = int(rng.integers(3, 12))
 

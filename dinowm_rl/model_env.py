@@ -1,0 +1,227 @@
+"""``DinoWMEnv``: the trained world model as a TorchRL ``ModelBasedEnvBase``.
+
+State (all observation keys, so TorchRL planners carry and expand them)::
+
+    visual_history   (H, P, E)  encoder latents of the last frames, left-aligned
+    proprio_history  (H, p_e)   their proprio embeddings
+    action_history   (H, A)     action tokens taken at those frames; the slot of the latest frame
+                                is filled by the action being applied
+    history_len      (1,)       number of valid slots (1 at an episode's start, then up to H)
+    goal_visual      (P, E)     the goal image's latent;  goal_proprio (p_e,) its proprio embedding
+    goal_distance    (1,)       d(z_latest, goal) = MSE_visual + alpha * MSE_proprio
+
+Reward is the telescoping ``d(z_t, g) - d(z_{t+1}, g)``; over a horizon it sums to
+``d(z_0, g) - d(z_T, g)``, so maximising it (TorchRL planners maximise summed reward) ranks
+candidates by the final-step distance to the goal, which is the paper's planning cost.
+"""
+from __future__ import annotations
+
+import contextlib
+
+import torch
+from tensordict import TensorDict, TensorDictBase
+from tensordict.nn import TensorDictModule, TensorDictSequential
+from torch import nn
+from torchrl.data import Bounded, Composite, Unbounded
+from torchrl.envs import ModelBasedEnvBase
+
+from dinowm_rl.models.world_model import DinoWorldModel
+
+HISTORY_KEYS = ["visual_history", "proprio_history", "action_history", "history_len"]
+GOAL_KEYS = ["goal_visual", "goal_proprio"]
+
+
+def precision_context(precision: str, device: torch.device):
+    """``fp32`` runs as is; ``bf16`` autocasts matmuls (2-3x faster on CPUs with avx512_bf16)."""
+    if precision == "fp32":
+        return contextlib.nullcontext()
+    if precision == "bf16":
+        return torch.autocast(device_type=torch.device(device).type, dtype=torch.bfloat16)
+    raise ValueError(f"planner.precision must be 'fp32' or 'bf16', got {precision!r}")
+
+
+class LatentTransition(nn.Module):
+    """Advances the latent history by one predicted frame (a TensorDictModule body)."""
+
+    def __init__(self, world_model: DinoWorldModel, precision: str = "fp32"):
+        super().__init__()
+        self.world_model = world_model
+        self.precision = precision
+
+    def forward(self, visual, proprio, actions, history_len, action):
+        batch = history_len.shape[:-1]
+        h = visual.shape[-3]
+        visual = visual.reshape(-1, *visual.shape[-3:])  # (N, H, P, E)
+        proprio = proprio.reshape(-1, *proprio.shape[-2:])  # (N, H, p_e)
+        actions = actions.reshape(-1, *actions.shape[-2:]).clone()  # (N, H, A)
+        n = history_len.reshape(-1).long()  # (N,)
+        rows = torch.arange(n.numel(), device=n.device)
+        actions[rows, n - 1] = action.reshape(-1, actions.shape[-1]).to(actions.dtype)
+
+        next_visual = torch.empty_like(visual[:, 0])
+        next_proprio = torch.empty_like(proprio[:, 0])
+        with precision_context(self.precision, visual.device):
+            # Planning batches share one history length; mixed lengths are grouped.
+            for t in n.unique().tolist():
+                sel = n == t
+                z, p = self.world_model.predict_next(visual[sel, :t], proprio[sel, :t], actions[sel, :t])
+                next_visual[sel], next_proprio[sel] = z.to(visual.dtype), p.to(proprio.dtype)
+
+        full = n >= h
+        slot = n.clamp(max=h - 1)
+        out = []
+        for hist, new in ((visual, next_visual), (proprio, next_proprio), (actions, torch.zeros_like(actions[:, 0]))):
+            written = hist.clone()
+            written[rows, slot] = new
+            shifted = torch.cat([hist[:, 1:], new.unsqueeze(1)], dim=1)
+            keep = full.view(-1, *([1] * (hist.dim() - 1)))
+            out.append(torch.where(keep, shifted, written).reshape(*batch, *hist.shape[1:]))
+        new_len = torch.where(full, n, n + 1).reshape(*batch, 1)
+        return (*out, new_len)
+
+
+def latent_goal_distance(visual, proprio, goal_visual, goal_proprio, alpha: float) -> torch.Tensor:
+    """``MSE(visual, goal) + alpha * MSE(proprio, goal)`` over the feature dims: ``(*B, 1)``."""
+    d = (visual - goal_visual).pow(2).flatten(-2).mean(-1, keepdim=True)
+    if alpha:
+        d = d + alpha * (proprio - goal_proprio).pow(2).mean(-1, keepdim=True)
+    return d
+
+
+class GoalDistanceReward(nn.Module):
+    """Telescoping reward ``d_prev - d_new`` and the new distance (a TensorDictModule body)."""
+
+    def __init__(self, alpha: float):
+        super().__init__()
+        self.alpha = alpha
+
+    def forward(self, visual, proprio, history_len, goal_visual, goal_proprio, previous_distance):
+        idx = (history_len.long() - 1).squeeze(-1)  # (*B,)
+        latest_visual = torch.take_along_dim(visual, idx[..., None, None, None], dim=-3).squeeze(-3)
+        latest_proprio = torch.take_along_dim(proprio, idx[..., None, None], dim=-2).squeeze(-2)
+        distance = latent_goal_distance(latest_visual, latest_proprio, goal_visual, goal_proprio, self.alpha)
+        return previous_distance - distance, distance
+
+
+class DinoWMEnv(ModelBasedEnvBase):
+    """The DINO-WM world model as a TorchRL model-based env; plan in it with any TorchRL planner.
+
+    Actions are normalised action tokens (``frameskip * action_dim``), bounded by the raw
+    environment's action limits mapped through the dataset normalisation.
+
+    Args:
+        world_model: a trained :class:`~dinowm_rl.models.DinoWorldModel`.
+        action_low, action_high: per-dimension bounds of a normalised action token ``(A,)``.
+        alpha: weight of the proprio term in the goal distance (1 for PushT, 0 for PointMaze).
+        precision: ``"fp32"`` or ``"bf16"`` (autocast) for the predictor.
+
+    Examples:
+        >>> from dinowm_rl.models import WorldModelConfig, DinoWorldModel
+        >>> from torchrl.envs.utils import check_env_specs
+        >>> from torchrl.modules import CEMPlanner
+        >>> cfg = WorldModelConfig(emb_dim=8, num_patches=4, history=2, depth=1, heads=2, dim_head=4, mlp_dim=16)
+        >>> env = DinoWMEnv(DinoWorldModel(cfg).eval(), -torch.ones(10), torch.ones(10))
+        >>> check_env_specs(env)
+        >>> planner = CEMPlanner(env, planning_horizon=3, optim_steps=2, num_candidates=16, top_k=4)
+        >>> planner(env.reset())["action"].shape
+        torch.Size([10])
+    """
+
+    def __init__(
+        self,
+        world_model: DinoWorldModel,
+        action_low: torch.Tensor,
+        action_high: torch.Tensor,
+        alpha: float = 1.0,
+        precision: str = "fp32",
+        device: torch.device | str = "cpu",
+    ):
+        precision_context(precision, device)  # validates the name early
+        modules = TensorDictSequential(
+            TensorDictModule(
+                LatentTransition(world_model, precision),
+                in_keys=[*HISTORY_KEYS, "action"],
+                out_keys=HISTORY_KEYS,
+            ),
+            TensorDictModule(
+                GoalDistanceReward(alpha),
+                in_keys=["visual_history", "proprio_history", "history_len", *GOAL_KEYS, "goal_distance"],
+                out_keys=["reward", "goal_distance"],
+            ),
+        )
+        super().__init__(modules, device=device, batch_size=torch.Size([]))
+        self.dino_world_model = world_model
+        self.alpha = alpha
+        cfg = world_model.config
+        h, p, e, pe = cfg.history, cfg.num_patches, cfg.emb_dim, cfg.proprio_emb_dim
+        self.observation_spec = Composite(
+            visual_history=Unbounded((h, p, e)),
+            proprio_history=Unbounded((h, pe)),
+            action_history=Unbounded((h, cfg.action_dim)),
+            history_len=Bounded(1, h, (1,), dtype=torch.int64),
+            goal_visual=Unbounded((p, e)),
+            goal_proprio=Unbounded((pe,)),
+            goal_distance=Unbounded((1,)),
+            shape=(),
+        )
+        self.action_spec = Bounded(action_low.float(), action_high.float(), (cfg.action_dim,))
+        self.reward_spec = Unbounded((1,))
+
+    @torch.no_grad()
+    def make_state(
+        self,
+        visual: torch.Tensor,
+        proprio: torch.Tensor,
+        actions: torch.Tensor,
+        goal_visual: torch.Tensor,
+        goal_proprio: torch.Tensor,
+    ) -> TensorDict:
+        """Planning state from observed frames.
+
+        Args:
+            visual: ``(B, T, P, E)`` latents of the last ``T <= H`` observed frames (oldest first).
+            proprio: ``(B, T, p)`` their normalised raw proprio.
+            actions: ``(B, T - 1, A)`` normalised action tokens executed between them.
+            goal_visual: ``(B, P, E)``; goal_proprio: ``(B, p)`` normalised raw proprio of the goal.
+        """
+        cfg = self.dino_world_model.config
+        b, t = visual.shape[:2]
+        if not 1 <= t <= cfg.history:
+            raise ValueError(f"need 1..{cfg.history} observed frames, got {t}")
+        embed = self.dino_world_model.embed_proprio
+        proprio_emb = embed(proprio)  # (B, T, p_e)
+        goal_proprio_emb = embed(goal_proprio[:, None])[:, 0]
+        pad = cfg.history - t
+        visual_h = torch.cat([visual, visual.new_zeros(b, pad, *visual.shape[2:])], 1)
+        proprio_h = torch.cat([proprio_emb, proprio_emb.new_zeros(b, pad, proprio_emb.shape[-1])], 1)
+        actions_h = visual.new_zeros(b, cfg.history, cfg.action_dim)
+        actions_h[:, : t - 1] = actions
+        distance = latent_goal_distance(visual[:, -1], proprio_emb[:, -1], goal_visual, goal_proprio_emb, self.alpha)
+        return TensorDict(
+            {
+                "visual_history": visual_h,
+                "proprio_history": proprio_h,
+                "action_history": actions_h,
+                "history_len": torch.full((b, 1), t, dtype=torch.int64),
+                "goal_visual": goal_visual,
+                "goal_proprio": goal_proprio_emb,
+                "goal_distance": distance,
+            },
+            batch_size=[b],
+            device=self.device,
+        )
+
+    def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
+        keys = list(self.observation_spec.keys())
+        if tensordict is not None and all(k in tensordict.keys() for k in keys):
+            return tensordict.select(*keys).clone()
+        state = self.observation_spec.zero()
+        state["history_len"] = torch.ones_like(state["history_len"])
+        return state
+
+    # The model never terminates: skip TorchRL's per-step done checks and resets.
+    def any_done(self, tensordict) -> bool:
+        return False
+
+    def maybe_reset(self, tensordict):
+        return tensordict
