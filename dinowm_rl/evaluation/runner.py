@@ -1,0 +1,47 @@
+"""Runs the protocol: the planner and the random baseline on the same episodes, then scores them."""
+from __future__ import annotations
+
+import logging
+import time
+
+import numpy as np
+import torch
+from tqdm.auto import tqdm
+
+from dinowm_rl.evaluation.protocol import EvalEpisode, reset_to
+from dinowm_rl.planners.mpc import LatentMPC
+
+log = logging.getLogger(__name__)
+
+
+def run_protocol(mpc: LatentMPC, make_env, episodes: list[EvalEpisode], budget_tokens: int, policy,
+                 parallel: int, seed: int, record: int = 0, desc: str = "plan") -> dict:
+    """Run ``policy`` on every episode; return per-episode scores and recorded frames.
+
+    ``record`` episodes (the first ones) keep every frame for the video.
+    """
+    eval_state = None
+    scores, frames = [], []
+    t0 = time.time()
+    for start in tqdm(range(0, len(episodes), parallel), desc=desc, unit="batch"):
+        chunk = episodes[start : start + parallel]
+        torch.manual_seed(seed * 7919 + start)  # planner sampling is reproducible per batch
+        envs = [make_env() for _ in chunk]
+        eval_state = type(envs[0]).eval_state
+        obs = [reset_to(env, ep.start_state) for env, ep in zip(envs, chunk)]
+        rollout = mpc.run(
+            envs, obs, np.stack([ep.goal_pixels for ep in chunk]), np.stack([ep.goal_proprio for ep in chunk]),
+            budget_tokens, policy, record=start < record,
+        )
+        for i, (ep, final) in enumerate(zip(chunk, rollout.final_states)):
+            verdict = eval_state(ep.goal_state, final)
+            row = {"episode": ep.index, "source_episode": ep.source_episode, "start_row": ep.start_row,
+                   **{k: (bool(v) if k == "success" else float(v)) for k, v in verdict.items()}}
+            if rollout.final_latent_distance:
+                row["final_latent_distance"] = rollout.final_latent_distance[i]
+            scores.append(row)
+            if rollout.frames and ep.index < record:
+                frames.append(rollout.frames[i])
+    elapsed = time.time() - t0
+    success = np.mean([s["success"] for s in scores]) if scores else float("nan")
+    return {"success_rate": float(success), "episodes": scores, "frames": frames, "seconds": elapsed}
