@@ -24,7 +24,9 @@ class Registry(Generic[T]):
 
     def register(self, name: str) -> Callable[[T], T]:
         def decorator(entry: T) -> T:
-            if name in self._entries:
+            old = self._entries.get(name)
+            # The same definition imported twice (e.g. by doctest collectors) is not a clash.
+            if old is not None and getattr(old, "__qualname__", None) != getattr(entry, "__qualname__", 0):
                 raise KeyError(f"{self.kind} {name!r} is registered twice")
             self._entries[name] = entry
             return entry

@@ -353,6 +353,18 @@ class PushTEnv(EnvBase):
             return {"success": bool(success), "pos_dist": float(pos_dist), "angle_dist": float(angle_dist)}
         return {"success": success, "pos_dist": pos_dist, "angle_dist": angle_dist}
 
+    @staticmethod
+    def object_moved(first_state, last_state, min_shift: float = 10.0, min_turn: float = 0.2) -> bool:
+        """Whether the block moved (> ``min_shift`` px) or turned (> ``min_turn`` rad): data quality.
+
+        Examples:
+            >>> PushTEnv.object_moved(np.zeros(7), np.array([0, 0, 12, 0, 0, 0, 0]))
+            True
+        """
+        a, b = np.asarray(first_state, dtype=np.float64), np.asarray(last_state, dtype=np.float64)
+        shift = np.linalg.norm(a[2:4] - b[2:4])
+        return bool(shift > min_shift or abs(wrap_angle(a[4] - b[4])) > min_turn)
+
     # ---------------------------------------------------------------- explorer
     @classmethod
     def make_explorer(cls, rng: np.random.Generator) -> Callable[["PushTEnv"], np.ndarray]:
