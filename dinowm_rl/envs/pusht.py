@@ -426,8 +426,10 @@ class PushTExplorer:
 
     def _new_segment(self, state: np.ndarray, action_max: float) -> None:
         rng = self.rng
-        self._speed = rng.uniform(0.15, 1.0) * action_max
-        self._noise = rng.uniform(0.0, 0.2) * action_max
+        # Moderate speeds (the pusher covers ~a/2 px per step): at 25 env steps the goal is then
+        # typically 100-200 px away, as with the paper's replayed demonstrations, not across the table.
+        self._speed = rng.uniform(0.05, 0.4) * action_max
+        self._noise = rng.uniform(0.0, 0.1) * action_max
         if rng.random() < self.free_prob:
             self._phase = "free"
             self._waypoint = rng.uniform(40.0, WORLD_SIZE - 40.0, size=2)

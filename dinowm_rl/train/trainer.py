@@ -151,8 +151,9 @@ class Trainer:
                 self.optimizer.step()
                 self.step_in_epoch += 1
                 self.global_step += 1
-                running, seen = running + float(loss), seen + 1
-                self.steps.append([self.global_step, float(loss)])
+                loss_value = loss.item()
+                running, seen = running + loss_value, seen + 1
+                self.steps.append([self.global_step, loss_value])
                 bar.set_postfix(loss=f"{running / seen:.4f}")
                 if cfg.checkpoint_every and self.global_step % cfg.checkpoint_every == 0:
                     self.save()

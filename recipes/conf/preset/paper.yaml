@@ -1,0 +1,18 @@
+# @package _global_
+# The paper's sizes (GPU scale). The paper's PushT data are 18,500 noisy replays of expert
+# demonstrations; ours come from the scripted explorer (no expert data ships here).
+preset:
+  name: paper
+  note: paper sizes; data from the scripted explorer, not expert replays
+env:
+  render_size: 224
+encoder:
+  resolution: 196
+  weights: hub
+data:
+  n_episodes: 18500
+  steps: 100
+model: {history: 3, depth: 6, heads: 16, dim_head: 64, mlp_dim: 2048}
+train: {epochs: 100, batch_size: 32}
+planner: {horizon: 5, num_candidates: 300, top_k: 30, optim_steps: 30}
+eval: {n_episodes: 50, budget: 50, parallel: 10}

@@ -1,0 +1,66 @@
+import pytest
+import torch
+from torchrl.envs.utils import check_env_specs
+from torchrl.modules import CEMPlanner
+
+from dinowm_rl import DinoWMEnv, DinoWorldModel, WorldModelConfig
+
+
+def _env(cfg, **kw):
+    torch.manual_seed(0)
+    return DinoWMEnv(DinoWorldModel(cfg).eval(), -3 * torch.ones(cfg.action_dim), 3 * torch.ones(cfg.action_dim), **kw)
+
+
+def test_check_env_specs(tiny_wm_config):
+    check_env_specs(_env(tiny_wm_config))
+
+
+def test_history_fills_then_slides_and_reward_telescopes(tiny_wm_config):
+    env = _env(tiny_wm_config)
+    b, p, e = 2, 4, 8
+    state = env.make_state(torch.randn(b, 1, p, e), torch.randn(b, 1, 2), torch.zeros(b, 0, 4),
+                           torch.randn(b, p, e), torch.randn(b, 2))
+    first = state["visual_history"][:, 0].clone()
+    d0 = state["goal_distance"].clone()
+    actions = torch.randn(b, 5, 4)
+    roll = env.rollout(5, policy=lambda td: td.set("action", actions[:, td["history_len"].new_zeros(()).item()]),
+                       tensordict=state, auto_reset=False, break_when_any_done=False)
+    assert roll["next", "history_len"][:, :, 0].tolist() == [[2, 3, 3, 3, 3]] * b
+    # after two predictions the window is full; the third pushes the first observed frame out
+    torch.testing.assert_close(roll["next", "visual_history"][:, 1, 0], first)
+    assert not torch.allclose(roll["next", "visual_history"][:, 2, 0], first)
+    total = roll["next", "reward"].sum(1)
+    torch.testing.assert_close(total, d0 - roll["next", "goal_distance"][:, -1], atol=1e-5, rtol=0)
+
+
+class ShiftModel(DinoWorldModel):
+    """Toy dynamics with a known optimum: the latent moves by the mean of the action token."""
+
+    def predict_next(self, visual, proprio_emb, action):
+        shift = action[:, -1].view(action.shape[0], -1, 2).mean(1)  # (B, 2)
+        nxt = visual[:, -1].clone()
+        nxt[..., :2] += shift[:, None]
+        return nxt, proprio_emb[:, -1]
+
+
+def test_torchrl_cem_reduces_latent_distance_on_toy_model():
+    cfg = WorldModelConfig(emb_dim=2, num_patches=1, history=1, action_dim=4, proprio_dim=2, depth=1, heads=1,
+                           dim_head=2, mlp_dim=4)
+    env = DinoWMEnv(ShiftModel(cfg), -torch.ones(4), torch.ones(4), alpha=0.0)
+    goal = torch.tensor([[[1.2, -0.8]]])
+    state = env.make_state(torch.zeros(1, 1, 1, 2), torch.zeros(1, 1, 2), torch.zeros(1, 0, 4), goal, torch.zeros(1, 2))
+    torch.manual_seed(0)
+    # horizon 1: each plan greedily minimises the next distance, so every MPC step must improve
+    planner = CEMPlanner(env, planning_horizon=1, optim_steps=8, num_candidates=128, top_k=12)
+    distances = [state["goal_distance"].item()]
+    for _ in range(6):  # MPC: plan, apply the first action in the model, replan
+        action = planner(state.clone())["action"]
+        state = env.step(state.set("action", action))["next"]
+        distances.append(state["goal_distance"].item())
+    assert distances[-1] < 0.01 * distances[0]
+    assert all(b <= a + 0.01 * distances[0] for a, b in zip(distances, distances[1:]))
+
+
+def test_unknown_precision_is_rejected(tiny_wm_config):
+    with pytest.raises(ValueError, match="precision"):
+        _env(tiny_wm_config, precision="fp8")

@@ -1,0 +1,65 @@
+import torch
+
+from dinowm_rl.models import CausalFramePredictor, DinoWorldModel, frame_causal_mask
+
+
+def test_mask_is_block_lower_triangular():
+    m = frame_causal_mask(3, 2)
+    frame = torch.arange(6) // 2
+    for i in range(6):
+        for j in range(6):
+            assert bool(m[i, j]) == (frame[j] <= frame[i])
+
+
+def _net():
+    torch.manual_seed(0)
+    return CausalFramePredictor(dim=16, num_patches=4, num_frames=3, depth=2, heads=2, dim_head=8, mlp_dim=32).eval()
+
+
+def test_later_frames_never_change_earlier_predictions():
+    net = _net()
+    x = torch.randn(2, 3, 4, 16)
+    base = net(x)
+    for later in (1, 2):
+        y = x.clone()
+        y[:, later] = torch.randn_like(y[:, later])
+        out = net(y)
+        torch.testing.assert_close(out[:, :later], base[:, :later])
+        assert (out[:, later] - base[:, later]).abs().max() > 1e-3  # the changed frame itself does change
+
+
+def test_without_mask_information_would_leak():
+    # Guard for the test above: removing the mask makes earlier predictions depend on later frames.
+    net = _net()
+    net.mask.fill_(True)
+    x = torch.randn(1, 3, 4, 16)
+    y = x.clone()
+    y[:, 2] = torch.randn_like(y[:, 2])
+    assert (net(x)[:, 0] - net(y)[:, 0]).abs().max() > 1e-3
+
+
+def test_last_frame_only_and_short_windows_match_full_computation():
+    net = _net()
+    x = torch.randn(3, 3, 4, 16)
+    full = net(x)
+    torch.testing.assert_close(net(x, last_frame_only=True)[:, 0], full[:, -1])
+    torch.testing.assert_close(net(x[:, :2]), full[:, :2])
+
+
+def test_world_model_loss_excludes_action_dims_and_trains(tiny_wm_config):
+    torch.manual_seed(0)
+    wm = DinoWorldModel(tiny_wm_config)
+    z = torch.randn(8, 4, 4, 8)
+    p = torch.randn(8, 4, 2)
+    a = torch.randn(8, 3, 4)
+    opt = torch.optim.Adam(wm.parameters(), lr=1e-2)
+    first = wm.loss(z, p, a)["loss"].item()
+    for _ in range(30):
+        loss = wm.loss(z, p, a)["loss"]
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    assert loss.item() < 0.5 * first
+    # predict_next returns (visual, proprio embedding) of the next frame
+    v, pe = wm.predict_next(z[:, :3], wm.embed_proprio(p[:, :3]), a)
+    assert v.shape == (8, 4, 8) and pe.shape == (8, tiny_wm_config.proprio_emb_dim)
