@@ -1,0 +1,20 @@
+"""Tiny configs for tests, composed with hydra from the recipe's own config tree."""
+from pathlib import Path
+
+from hydra import compose, initialize_config_dir
+
+CONF = Path(__file__).resolve().parents[1] / "recipes" / "conf"
+
+TINY = [
+    "preset=quick", "progress=false", "env.render_size=28", "encoder.resolution=28", "encoder.weights=random",
+    "encoder.batch_size=32", "data.n_episodes=6", "data.steps=30", "model.depth=1", "model.heads=2",
+    "model.dim_head=8", "model.mlp_dim=32", "train.epochs=1", "train.batch_size=8", "train.max_steps_per_epoch=3",
+    "train.val_max_batches=2", "train.checkpoint_every=0", "planner.num_candidates=8", "planner.top_k=2",
+    "planner.optim_steps=2", "planner.horizon=2", "eval.n_episodes=2", "eval.budget=10", "eval.parallel=2",
+    "eval.video_episodes=1",
+]
+
+
+def tiny_config(tmp_path, *overrides):
+    with initialize_config_dir(config_dir=str(CONF), version_base="1.3"):
+        return compose("config", overrides=[*TINY, f"out_dir={tmp_path}/run", f"data.dir={tmp_path}/data", *overrides])

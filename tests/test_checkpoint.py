@@ -1,0 +1,49 @@
+import pytest
+import torch
+from safetensors.torch import load_file
+
+from dinowm_rl import pipeline
+from dinowm_rl.errors import CheckpointError
+from helpers import tiny_config
+
+
+def _train(cfg):
+    dataset = pipeline.prepare_dataset(cfg)
+    encoder = pipeline.build_encoder(cfg)
+    latents = pipeline.prepare_latents(cfg, dataset, encoder)
+    splits = pipeline.make_splits(cfg, dataset)
+    return pipeline.train_world_model(cfg, dataset, latents, splits, encoder, "cpu")
+
+
+def test_resume_continues_exactly_where_training_stopped(tmp_path):
+    straight, _ = _train(tiny_config(tmp_path / "a", "train.epochs=2"))
+    _train(tiny_config(tmp_path / "b", "train.epochs=1"))
+    resumed, trainer = _train(tiny_config(tmp_path / "b", "train.epochs=2", "train.resume=true"))
+    assert [h["epoch"] for h in trainer.history] == [1, 2]
+    for (name, a), b in zip(straight.state_dict().items(), resumed.state_dict().values()):
+        torch.testing.assert_close(a, b, msg=name)
+
+
+def test_checkpoint_loads_without_pickled_code_on_any_device_and_as_safetensors(tmp_path):
+    cfg = tiny_config(tmp_path)
+    model, _ = _train(cfg)
+    path = pipeline.checkpoint_path(cfg)
+    payload = torch.load(path, weights_only=True, map_location="cpu")
+    assert payload["config"]["seed"] == cfg.seed and "normalizers" in payload
+    loaded, _ = pipeline.load_world_model(path, device="cpu")
+    for a, b in zip(model.state_dict().values(), loaded.state_dict().values()):
+        torch.testing.assert_close(a, b)
+    tensors = load_file(str(path.parent / "world_model.safetensors"))
+    torch.testing.assert_close(tensors["predictor.pos_embedding"], model.predictor.pos_embedding.detach())
+
+
+def test_truncated_or_missing_checkpoint_names_the_file(tmp_path):
+    cfg = tiny_config(tmp_path)
+    _train(cfg)
+    path = pipeline.checkpoint_path(cfg)
+    data = path.read_bytes()
+    path.write_bytes(data[: len(data) // 2])
+    with pytest.raises(CheckpointError, match="last.pt"):
+        pipeline.load_world_model(path)
+    with pytest.raises(CheckpointError, match="does not exist"):
+        pipeline.load_world_model(tmp_path / "nothing.pt")

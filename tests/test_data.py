@@ -1,0 +1,78 @@
+import hashlib
+
+import pytest
+import torch
+
+from dinowm_rl.data import DatasetSpec, LatentCache, TrajectoryDataset, build_latent_cache, generate_dataset
+from dinowm_rl.data import dataset as dataset_module
+from dinowm_rl.encoders import make_encoder
+from dinowm_rl.errors import DataError
+
+SPEC = DatasetSpec(env="pusht", n_episodes=3, steps=12, seed=5, render_size=28)
+
+
+def _digest(ds):
+    h = hashlib.sha256()
+    for key in ("pixels", "action", "proprio", "state", "episode"):
+        h.update(ds.data[key].contiguous().numpy().tobytes())
+    return h.hexdigest()
+
+
+def test_generation_is_deterministic_and_well_formed(tmp_path):
+    a = generate_dataset(SPEC, tmp_path / "a", progress=False)
+    b = generate_dataset(SPEC, tmp_path / "b", progress=False)
+    assert _digest(a) == _digest(b)
+    assert len(a) == 3 * 13 and a.pixels.dtype == torch.uint8 and a.pixels.shape[1:] == (28, 28, 3)
+    assert a.data["episode"].tolist() == sum([[i] * 13 for i in range(3)], [])
+    assert (a.actions[12] == 0).all()  # padding row after each episode's last action
+    # reopening reads the same bytes; a different seed gives different data
+    assert _digest(TrajectoryDataset(tmp_path / "a")) == _digest(a)
+    c = generate_dataset(DatasetSpec(**{**SPEC.to_dict(), "seed": 6}), tmp_path / "c", progress=False)
+    assert _digest(c) != _digest(a)
+
+
+def test_interrupted_generation_leaves_nothing_that_looks_complete(tmp_path, monkeypatch):
+    calls = {"n": 0}
+    real = dataset_module.collect_episode
+
+    def crash_on_second(*args, **kwargs):
+        calls["n"] += 1
+        if calls["n"] == 2:
+            raise KeyboardInterrupt
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(dataset_module, "collect_episode", crash_on_second)
+    with pytest.raises(KeyboardInterrupt):
+        generate_dataset(SPEC, tmp_path / "ds", progress=False)
+    assert not (tmp_path / "ds").exists()
+    assert list(tmp_path.iterdir()) == []  # the staging folder is gone too
+    with pytest.raises(DataError, match="ds"):
+        TrajectoryDataset(tmp_path / "ds")
+
+
+def test_reusing_a_folder_with_another_spec_is_refused(tmp_path):
+    generate_dataset(SPEC, tmp_path / "ds", progress=False)
+    with pytest.raises(DataError, match="different dataset"):
+        generate_dataset(DatasetSpec(**{**SPEC.to_dict(), "steps": 10}), tmp_path / "ds", progress=False)
+
+
+def test_latent_cache_encodes_once_is_keyed_by_encoder_and_detects_corruption(tmp_path, monkeypatch):
+    ds = generate_dataset(SPEC, tmp_path / "ds", progress=False)
+    enc = make_encoder("dinov2_vits14", resolution=28, weights="random", seed=0)
+    cache = build_latent_cache(ds, enc, batch_size=16, progress=False)
+    assert cache.shape == (len(ds), 4, 384)
+    torch.testing.assert_close(cache[torch.tensor([0, 5])], enc(ds.pixels[[0, 5]]), atol=2e-2, rtol=1e-2)
+
+    # second build reuses the files: the encoder is not called again
+    monkeypatch.setattr(type(enc), "forward", lambda *a, **k: (_ for _ in ()).throw(AssertionError("re-encoded")))
+    again = build_latent_cache(ds, enc, progress=False)
+    assert again.path == cache.path
+    monkeypatch.undo()
+
+    other = make_encoder("dinov2_vits14", resolution=28, weights="random", seed=1)
+    assert build_latent_cache(ds, other, progress=False).path != cache.path
+
+    with open(cache.path / "latents.memmap", "r+b") as f:
+        f.truncate(100)
+    with pytest.raises(DataError, match="wrong size"):
+        LatentCache(cache.path)

@@ -1,0 +1,49 @@
+"""End to end on tiny sizes: generate, encode, train, plan with torchrl's CEMPlanner, write outputs."""
+import importlib.util
+import json
+from pathlib import Path
+
+import pytest
+
+from dinowm_rl.errors import ConfigError
+from helpers import tiny_config
+
+RECIPE = Path(__file__).resolve().parents[1] / "recipes" / "dinowm_pusht.py"
+
+
+def _recipe():
+    spec = importlib.util.spec_from_file_location("dinowm_pusht", RECIPE)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_end_to_end_smoke_and_same_seed_same_results(tmp_path):
+    recipe = _recipe()
+    cfg = tiny_config(tmp_path)
+    results = recipe.run(cfg)
+    out = Path(cfg.out_dir)
+    saved = json.loads((out / "results.json").read_text())
+    for key in ("success_rate", "random_success_rate", "n_episodes", "env", "encoder", "encoder_weights",
+                "planner", "seed", "wall_time_s"):
+        assert key in saved, key
+    assert saved["n_episodes"] == 2 and saved["encoder_weights"] == "random:seed=0"
+    assert saved["encoder_pretrained"] is False and "UNTRAINED" in saved["preset_note"]
+    assert (out / "planning.gif").stat().st_size > 0 and (out / "losses.png").stat().st_size > 0
+    assert (out / "checkpoints" / "last.pt").exists()
+
+    # Re-planning from the saved checkpoint with the same seed gives the same episodes and scores.
+    again = recipe.run(tiny_config(tmp_path, "stages=[evaluate]"))
+    assert again["episodes"] == results["episodes"]
+    assert again["random_episodes"] == results["random_episodes"]
+
+
+@pytest.mark.parametrize(
+    "override, key",
+    [("train.epochs=-1", "train.epochs"), ("data.val_fraction=1.5", "data.val_fraction"),
+     ("planner.precision=fp16", "planner.precision"), ("eval.budget=12", "eval.budget"),
+     ("encoder.resolution=50", "encoder.resolution")],
+)
+def test_bad_config_values_name_the_key(tmp_path, override, key):
+    with pytest.raises(ConfigError, match=key.replace(".", r"\.")):
+        _recipe().run(tiny_config(tmp_path, override))
