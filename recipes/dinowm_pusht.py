@@ -25,6 +25,7 @@ from dinowm_rl.data.atomic import write_json_atomic
 from dinowm_rl.envs import make_env
 from dinowm_rl.errors import DinoWMError
 from dinowm_rl.evaluation import plot_losses, run_protocol, sample_eval_episodes, write_episode_video
+from dinowm_rl.evaluation.runner import score_start_states
 from dinowm_rl.planners import make_planner
 from dinowm_rl.planners.mpc import LatentMPC, RandomTokenPolicy
 
@@ -92,10 +93,14 @@ def run(cfg: DictConfig) -> dict:
                                 [episodes[s["episode"]].goal_pixels for s in shown],
                                 [f"ep{s['episode']} {'SUCCESS' if s['success'] else 'fail'}" for s in shown])
         timings["evaluate_s"] = time.time() - t
+        summary = lambda r: {k: v for k, v in r.items() if k not in ("episodes", "frames")}  # noqa: E731
         results = {
             "success_rate": planned["success_rate"],
             "random_success_rate": random["success_rate"],
             "n_episodes": len(episodes),
+            "planner_summary": summary(planned),
+            "random_summary": summary(random),
+            "start_summary": score_start_states(episodes, type(new_env()).eval_state),
             "episodes": planned["episodes"],
             "random_episodes": random["episodes"],
             "plan_seconds": planned["seconds"],

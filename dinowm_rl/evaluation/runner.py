@@ -43,5 +43,23 @@ def run_protocol(mpc: LatentMPC, make_env, episodes: list[EvalEpisode], budget_t
             if rollout.frames and ep.index < record:
                 frames.append(rollout.frames[i])
     elapsed = time.time() - t0
-    success = np.mean([s["success"] for s in scores]) if scores else float("nan")
-    return {"success_rate": float(success), "episodes": scores, "frames": frames, "seconds": elapsed}
+    return {**summarize(scores), "episodes": scores, "frames": frames, "seconds": elapsed}
+
+
+def summarize(scores: list[dict]) -> dict:
+    """Success rate plus mean/median of every distance the env reports."""
+    if not scores:
+        return {"success_rate": float("nan")}
+    out = {"success_rate": float(np.mean([s["success"] for s in scores]))}
+    for key in scores[0]:
+        if key.endswith("_dist") or key.endswith("_distance"):
+            values = [s[key] for s in scores]
+            out[f"mean_{key}"], out[f"median_{key}"] = float(np.mean(values)), float(np.median(values))
+    return out
+
+
+def score_start_states(episodes: list[EvalEpisode], eval_state) -> dict:
+    """How far each start already is from its goal (the "do nothing" reference)."""
+    rows = [{k: (bool(v) if k == "success" else float(v)) for k, v in eval_state(ep.goal_state, ep.start_state).items()}
+            for ep in episodes]
+    return summarize(rows)

@@ -9,12 +9,12 @@ preset:
 env:
   render_size: 64
 encoder:
-  resolution: 56
+  resolution: 84
   weights: random
 data:
-  n_episodes: 100
+  n_episodes: 200
   steps: 60
 model: {history: 3, depth: 2, heads: 4, dim_head: 32, mlp_dim: 256}
 train: {epochs: 3, batch_size: 32, lr_predictor: 5.0e-4, checkpoint_every: 200}
-planner: {horizon: 5, num_candidates: 64, top_k: 8, optim_steps: 4}
+planner: {horizon: 5, num_candidates: 64, top_k: 8, optim_steps: 4, precision: bf16}
 eval: {n_episodes: 20, budget: 50, parallel: 10, video_episodes: 4}
