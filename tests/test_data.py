@@ -76,3 +76,14 @@ def test_latent_cache_encodes_once_is_keyed_by_encoder_and_detects_corruption(tm
         f.truncate(100)
     with pytest.raises(DataError, match="wrong size"):
         LatentCache(cache.path)
+
+
+def test_staging_folders_of_killed_runs_are_cleaned_and_never_read(tmp_path):
+    # A run killed with SIGKILL leaves its staging folder behind; the next run removes it.
+    stale = tmp_path / ".ds.partial-999999999"
+    stale.mkdir()
+    (stale / "COMPLETE.json").write_text("{}")
+    with pytest.raises(DataError):
+        TrajectoryDataset(tmp_path / "ds")
+    generate_dataset(SPEC, tmp_path / "ds", progress=False)
+    assert not stale.exists() and (tmp_path / "ds" / "COMPLETE.json").exists()

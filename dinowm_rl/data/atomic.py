@@ -23,6 +23,7 @@ def staged_directory(final: Path) -> Iterator[Path]:
     """Yield a temporary sibling folder; on success rename it to ``final``, on error delete it."""
     final = Path(final)
     final.parent.mkdir(parents=True, exist_ok=True)
+    _remove_abandoned_partials(final)
     tmp = final.with_name(f".{final.name}.partial-{os.getpid()}")
     shutil.rmtree(tmp, ignore_errors=True)
     tmp.mkdir()
@@ -34,6 +35,20 @@ def staged_directory(final: Path) -> Iterator[Path]:
     if final.exists():
         shutil.rmtree(final)
     os.replace(tmp, final)
+
+
+def _remove_abandoned_partials(final: Path) -> None:
+    """Delete staging folders left by killed runs (their process no longer exists)."""
+    for stale in final.parent.glob(f".{final.name}.partial-*"):
+        try:
+            pid = int(stale.name.rsplit("-", 1)[1])
+            os.kill(pid, 0)  # raises if no such process
+            if pid == os.getpid():
+                raise ProcessLookupError
+        except (ValueError, ProcessLookupError):
+            shutil.rmtree(stale, ignore_errors=True)
+        except PermissionError:  # another user's live process: leave it
+            pass
 
 
 def read_complete_marker(folder: Path) -> dict | None:
