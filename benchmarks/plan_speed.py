@@ -8,6 +8,7 @@ torchrl's CEMPlanner in DinoWMEnv.
 
     python benchmarks/plan_speed.py                       # anchor, fp32
     python benchmarks/plan_speed.py --precision bf16      # same model, bf16 autocast
+    DINOWM_DEFAULT_MALLOC=1 python benchmarks/plan_speed.py   # glibc's default allocator settings
     python benchmarks/plan_speed.py --resolution 196 --samples 300 --iterations 30 --device cuda  # paper plan
 """
 from __future__ import annotations
@@ -23,6 +24,7 @@ from torchrl.modules import CEMPlanner
 
 from dinowm_rl import DinoWMEnv, DinoWorldModel, WorldModelConfig
 from dinowm_rl.encoders import make_encoder
+from dinowm_rl.runtime import malloc_tuned, reexec_with_tuned_malloc
 
 
 # FlopCounterMode knows the CUDA fused-attention ops but not the CPU one: count it the same way.
@@ -131,11 +133,12 @@ def main():
         "forward_flops": fwd_flops,
         "achieved_gflops_forward": round(fwd_flops / fwd_best / 1e9, 1),
         "peak_gpu_memory_gib": peak,
-        "machine": {"device": str(device), "torch": torch.__version__, "threads": torch.get_num_threads(),
+        "machine": {"device": str(device), "malloc_tuned": malloc_tuned(), "torch": torch.__version__, "threads": torch.get_num_threads(),
                     "cpu": platform.processor() or platform.machine(),
                     "gpu": torch.cuda.get_device_name(device) if device.type == "cuda" else None},
     }, indent=2))
 
 
 if __name__ == "__main__":
+    reexec_with_tuned_malloc()  # see dinowm_rl/runtime.py; DINOWM_DEFAULT_MALLOC=1 to compare without
     main()

@@ -28,6 +28,7 @@ from dinowm_rl.evaluation import plot_losses, run_protocol, sample_eval_episodes
 from dinowm_rl.evaluation.runner import score_start_states
 from dinowm_rl.planners import make_planner
 from dinowm_rl.planners.mpc import LatentMPC, RandomTokenPolicy
+from dinowm_rl.runtime import malloc_tuned, reexec_with_tuned_malloc
 
 log = logging.getLogger("dinowm_pusht")
 
@@ -123,6 +124,7 @@ def run(cfg: DictConfig) -> dict:
         "final_val_loss": history[-1]["val_loss"] if history else None,
         "timings": timings,
         "device": str(device),
+        "malloc_tuned": malloc_tuned(),
         "wall_time_s": time.time() - t_start,
     })
     write_json_atomic(out / "results.json", results)
@@ -141,4 +143,5 @@ def main(cfg: DictConfig) -> None:
 
 
 if __name__ == "__main__":
+    reexec_with_tuned_malloc()  # CPU allocator setting, see dinowm_rl/runtime.py
     main()

@@ -1,0 +1,34 @@
+"""Process-level runtime settings that make CPU planning and training fast.
+
+glibc serves every allocation above its mmap threshold (128 KiB, adapting up to 32 MiB) with
+a fresh ``mmap`` and returns it on free, so each reuse page-faults and the kernel zeroes the
+pages again. A CEM iteration allocates and frees tens of MB per predictor call; on these CPUs
+that cost as much as the matmuls (quick-preset CEM, 10 episodes: 10.5 s -> 4.7 s per plan,
+system time 27 s -> 6 s). ``mallopt`` cannot raise the threshold past 32 MiB, the
+``MALLOC_MMAP_THRESHOLD_`` environment variable can, and glibc reads it only at start-up:
+entry points therefore re-execute themselves once with it set.
+"""
+from __future__ import annotations
+
+import os
+import sys
+
+TUNED_ENV = {"MALLOC_MMAP_THRESHOLD_": str(4 << 30)}  # keep blocks < 4 GiB in the heap
+OPT_OUT = "DINOWM_DEFAULT_MALLOC"  # set to 1 to keep glibc's defaults
+
+
+def malloc_tuned() -> bool:
+    return all(os.environ.get(k) == v for k, v in TUNED_ENV.items())
+
+
+def reexec_with_tuned_malloc() -> None:
+    """Restart the current script with :data:`TUNED_ENV` unless already set or opted out.
+
+    Call it first thing in a script's ``__main__`` block; it never returns when it restarts.
+    """
+    if malloc_tuned() or os.environ.get(OPT_OUT) == "1" or not sys.platform.startswith("linux"):
+        return
+    if not sys.argv or not sys.argv[0] or sys.argv[0] == "-c":
+        return  # interactive or `python -c`: nothing to re-run
+    env = {**os.environ, **TUNED_ENV}
+    os.execve(sys.executable, [sys.executable, *sys.orig_argv[1:]], env)
