@@ -44,7 +44,7 @@ SCHEMA = {
     "train.resume": _BOOL,
     "eval.n_episodes": _POS_INT,
     "eval.budget": _POS_INT,
-    "eval.actions_per_plan": ((int,), lambda v: v == 1, "1 (torchrl's CEMPlanner returns only the first action of its plan)"),
+    "eval.actions_per_plan": _POS_INT,
     "eval.parallel": _POS_INT,
     "eval.video_episodes": _NONNEG_INT,
     "eval.random_baseline": _BOOL,
@@ -77,6 +77,15 @@ def validate_config(cfg) -> None:
     if cfg.eval.budget % cfg.env.frameskip:
         raise ConfigError(
             f"config key 'eval.budget' ({cfg.eval.budget} env steps) must be a multiple of env.frameskip={cfg.env.frameskip}."
+        )
+    if cfg.eval.actions_per_plan > cfg.planner.horizon:
+        raise ConfigError(
+            f"config key 'eval.actions_per_plan'={cfg.eval.actions_per_plan} exceeds planner.horizon={cfg.planner.horizon}."
+        )
+    if cfg.eval.actions_per_plan > 1 and cfg.planner.name == "cem":
+        raise ConfigError(
+            "config key 'eval.actions_per_plan' > 1 needs the whole plan: torchrl's CEMPlanner (planner=cem) returns "
+            "only the first action; use planner=cem_plan (the same CEM, keeping its plan)."
         )
     if cfg.env.goal_offset > cfg.data.steps:
         raise ConfigError(f"config key 'env.goal_offset'={cfg.env.goal_offset} exceeds data.steps={cfg.data.steps}.")

@@ -81,7 +81,8 @@ def run(cfg: DictConfig) -> dict:
                                         cfg.env.goal_offset, seed=cfg.seed)
         budget_tokens = cfg.eval.budget // cfg.env.frameskip
         planned = run_protocol(mpc, new_env, episodes, budget_tokens, planner, cfg.eval.parallel, cfg.seed,
-                               record=cfg.eval.video_episodes, desc="plan (CEM)")
+                               record=cfg.eval.video_episodes, desc=f"plan ({cfg.planner.name})",
+                               actions_per_plan=cfg.eval.actions_per_plan)
         random = {"success_rate": float("nan"), "episodes": []}
         if cfg.eval.random_baseline:
             low, high = model_env.action_spec.space.low.cpu(), model_env.action_spec.space.high.cpu()

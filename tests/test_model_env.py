@@ -64,3 +64,26 @@ def test_torchrl_cem_reduces_latent_distance_on_toy_model():
 def test_unknown_precision_is_rejected(tiny_wm_config):
     with pytest.raises(ValueError, match="precision"):
         _env(tiny_wm_config, precision="fp8")
+
+
+def test_plan_cem_is_torchrl_cem_plus_its_whole_plan():
+    from dinowm_rl.planners.cem import PlanCEMPlanner
+
+    cfg = WorldModelConfig(emb_dim=2, num_patches=1, history=1, action_dim=4, proprio_dim=2, depth=1, heads=1,
+                           dim_head=2, mlp_dim=4)
+    env = DinoWMEnv(ShiftModel(cfg), -torch.ones(4), torch.ones(4), alpha=0.0)
+    goal = torch.tensor([[[1.5, -1.0]], [[-0.5, 0.5]]])
+    state = env.make_state(torch.zeros(2, 1, 1, 2), torch.zeros(2, 1, 2), torch.zeros(2, 0, 4), goal, torch.zeros(2, 2))
+    args = dict(planning_horizon=3, optim_steps=6, num_candidates=64, top_k=8)
+    torch.manual_seed(1)
+    reference = CEMPlanner(env, **args)(state.clone())["action"]
+    torch.manual_seed(1)
+    planner = PlanCEMPlanner(env, **args)
+    ours = planner(state.clone())["action"]
+    torch.testing.assert_close(ours, reference)
+    assert planner.last_plan.shape == (2, 3, 4)
+    torch.testing.assert_close(planner.last_plan[:, 0], ours)
+    # executing the whole plan open loop in the model brings the latent near each goal
+    for t in range(3):
+        state = env.step(state.set("action", planner.last_plan[:, t]))["next"]
+    assert (state["goal_distance"] < 0.05).all()

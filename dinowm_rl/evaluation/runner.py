@@ -15,7 +15,7 @@ log = logging.getLogger(__name__)
 
 
 def run_protocol(mpc: LatentMPC, make_env, episodes: list[EvalEpisode], budget_tokens: int, policy,
-                 parallel: int, seed: int, record: int = 0, desc: str = "plan") -> dict:
+                 parallel: int, seed: int, record: int = 0, desc: str = "plan", actions_per_plan: int = 1) -> dict:
     """Run ``policy`` on every episode; return per-episode scores and recorded frames.
 
     ``record`` episodes (the first ones) keep every frame for the video.
@@ -31,7 +31,7 @@ def run_protocol(mpc: LatentMPC, make_env, episodes: list[EvalEpisode], budget_t
         obs = [reset_to(env, ep.start_state) for env, ep in zip(envs, chunk)]
         rollout = mpc.run(
             envs, obs, np.stack([ep.goal_pixels for ep in chunk]), np.stack([ep.goal_proprio for ep in chunk]),
-            budget_tokens, policy, record=start < record,
+            budget_tokens, policy, record=start < record, actions_per_plan=actions_per_plan,
         )
         for i, (ep, final) in enumerate(zip(chunk, rollout.final_states)):
             verdict = eval_state(ep.goal_state, final)

@@ -57,8 +57,17 @@ class LatentMPC:
 
     @torch.no_grad()
     def run(self, envs, observations: list[TensorDictBase], goal_pixels: np.ndarray, goal_proprio: np.ndarray,
-            budget_tokens: int, policy, record: bool = False) -> Rollout:
-        """Act for ``budget_tokens`` tokens in each env, starting from its reset ``observations``."""
+            budget_tokens: int, policy, record: bool = False, actions_per_plan: int = 1) -> Rollout:
+        """Act for ``budget_tokens`` tokens in each env, starting from its reset ``observations``.
+
+        After each plan the first ``actions_per_plan`` tokens are executed before replanning;
+        more than one needs a planner exposing ``last_plan`` (``planner=cem_plan``).
+        """
+        if actions_per_plan > 1 and not hasattr(policy, "last_plan"):
+            raise ValueError(
+                f"eval.actions_per_plan={actions_per_plan} needs a planner that returns its whole plan "
+                f"(planner=cem_plan); {type(policy).__name__} returns only the first action."
+            )
         device = self.model_env.device
         n_env = len(envs)
         needs_latents = getattr(policy, "needs_latents", True)
@@ -76,7 +85,8 @@ class LatentMPC:
         observe()
         h = self.history
         low, high = (b.cpu() for b in (self.model_env.action_spec.space.low, self.model_env.action_spec.space.high))
-        for _ in range(budget_tokens):
+        executed = 0
+        while executed < budget_tokens:
             if needs_latents:
                 t = min(len(visual_h), h)
                 acts = torch.stack(action_h[len(action_h) - (t - 1):], 1) if t > 1 else goal_p.new_zeros(n_env, 0, low.numel())
@@ -85,16 +95,22 @@ class LatentMPC:
                 )
             else:
                 state = TensorDict({}, batch_size=[n_env])
-            token = policy(state)["action"].float().cpu()  # (E, A), normalised
-            token = torch.maximum(torch.minimum(token, high), low)
-            raw = self.action_norm.denormalize(token.view(n_env, self.frameskip, -1))  # (E, f, a)
-            for i, env in enumerate(envs):
-                for a in raw[i]:
-                    obs[i] = env.step(obs[i].set("action", a.clone()))["next"]
-                    if record:
-                        frames[i].append(obs[i]["pixels"].numpy())
-            action_h.append(token.to(device))
-            observe()
+            first = policy(state)["action"]  # (E, A), normalised
+            if actions_per_plan > 1:
+                plan = policy.last_plan[:, :actions_per_plan]  # (E, k, A): the plan's first k tokens
+            else:
+                plan = first[:, None]
+            for token in plan[:, : budget_tokens - executed].unbind(1):
+                token = torch.maximum(torch.minimum(token.float().cpu(), high), low)
+                raw = self.action_norm.denormalize(token.view(n_env, self.frameskip, -1))  # (E, f, a)
+                for i, env in enumerate(envs):
+                    for a in raw[i]:
+                        obs[i] = env.step(obs[i].set("action", a.clone()))["next"]
+                        if record:
+                            frames[i].append(obs[i]["pixels"].numpy())
+                action_h.append(token.to(device))
+                observe()
+                executed += 1
             # Only the last H frames are ever needed: memory stays bounded over long budgets.
             del visual_h[:-h], proprio_h[:-h], action_h[:-h]
         rollout = Rollout([o["state"].numpy().astype(np.float64) for o in obs], frames)

@@ -15,6 +15,6 @@ data:
   n_episodes: 200
   steps: 60
 model: {history: 3, depth: 2, heads: 4, dim_head: 32, mlp_dim: 256}
-train: {epochs: 3, batch_size: 32, lr_predictor: 5.0e-4, checkpoint_every: 200}
+train: {epochs: 5, batch_size: 32, lr_predictor: 5.0e-4, checkpoint_every: 200}
 planner: {horizon: 5, num_candidates: 64, top_k: 8, optim_steps: 4, precision: bf16}
 eval: {n_episodes: 20, budget: 50, parallel: 10, video_episodes: 4}

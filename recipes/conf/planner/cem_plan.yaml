@@ -1,0 +1,6 @@
+# The same CEM as torchrl.modules.CEMPlanner, keeping its whole mean plan so that MPC can execute
+# several actions per plan (eval.actions_per_plan > 1; the reference executes all 5).
+defaults:
+  - cem
+  - _self_
+name: cem_plan

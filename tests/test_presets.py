@@ -1,0 +1,31 @@
+from hydra import compose, initialize_config_dir
+
+from dinowm_rl.config import validate_config
+from helpers import CONF
+
+
+def _preset(name, *overrides):
+    with initialize_config_dir(config_dir=str(CONF), version_base="1.3"):
+        return compose("config", overrides=[f"preset={name}", *overrides])
+
+
+def test_paper_preset_keeps_the_paper_sizes():
+    cfg = _preset("paper")
+    validate_config(cfg)
+    assert (cfg.encoder.resolution, cfg.encoder.weights, cfg.model.history, cfg.model.depth, cfg.model.heads,
+            cfg.model.dim_head, cfg.model.mlp_dim) == (196, "hub", 3, 6, 16, 64, 2048)
+    assert (cfg.planner.horizon, cfg.planner.num_candidates, cfg.planner.top_k, cfg.planner.optim_steps) == (5, 300, 30, 30)
+    assert (cfg.train.batch_size, cfg.train.epochs, cfg.train.lr_predictor, cfg.train.lr_embeddings) == (32, 100, 5e-5, 5e-4)
+    assert (cfg.eval.n_episodes, cfg.env.frameskip, cfg.env.goal_offset) == (50, 5, 25)
+
+
+def test_quick_preset_says_it_is_shrunk_and_untrained():
+    cfg = _preset("quick")
+    validate_config(cfg)
+    assert cfg.encoder.weights == "random" and "UNTRAINED" in cfg.preset.note
+    assert cfg.encoder.resolution < 196 and cfg.planner.num_candidates < 300
+
+
+def test_command_line_overrides_win_over_the_preset():
+    cfg = _preset("quick", "planner.num_candidates=100", "encoder.weights=/tmp/w.pth")
+    assert cfg.planner.num_candidates == 100 and cfg.encoder.weights == "/tmp/w.pth"
