@@ -53,6 +53,28 @@ def timed(fn, device, repeats):
     return min(times), sum(times) / len(times)
 
 
+@torch.no_grad()
+def bf16_fidelity(env, state, samples: int, horizon: int, top_k: int) -> dict:
+    """Same candidates rolled out in fp32 and bf16: how much do costs and elite sets differ?"""
+    transition = env.world_model[0].module
+    actions = env.action_spec.project(torch.randn(*state.batch_size, samples, horizon, env.action_spec.shape[-1],
+                                                  device=env.device))
+    start = state.unsqueeze(-1).expand(*state.batch_size, samples).to_tensordict()
+    final = {}
+    for precision in ("fp32", "bf16"):
+        transition.precision = precision
+        td = start.clone()
+        for t in range(horizon):
+            td = env.step(td.set("action", actions[..., t, :]))["next"]
+        final[precision] = td["goal_distance"].squeeze(-1)  # (E, N)
+    transition.precision = "bf16"
+    a, b = final["fp32"], final["bf16"]
+    elites_a, elites_b = a.topk(top_k, largest=False).indices, b.topk(top_k, largest=False).indices
+    overlap = sum(len(set(x.tolist()) & set(y.tolist())) for x, y in zip(elites_a, elites_b)) / elites_a.numel()
+    return {"final_cost_max_relative_error": float(((a - b).abs() / a.abs()).max()),
+            "elite_overlap": round(overlap, 3)}
+
+
 def main():
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--resolution", type=int, default=112, help="encoder input px (112 -> 64 patches)")
@@ -93,13 +115,16 @@ def main():
         past = encoder(frames[:, :-1].flatten(0, 1)).view(e, h - 1, cfg.num_patches, -1)
 
     @torch.no_grad()
-    def plan():
+    def plan_state():
         # One MPC step: only the newest observation and the goal are encoded, once each.
         newest = encoder(frames[:, -1])
         goal_latent = encoder(goal)
-        state = env.make_state(torch.cat([past, newest[:, None]], 1), torch.zeros(e, h, 4, device=device),
-                               torch.zeros(e, h - 1, 10, device=device), goal_latent, torch.zeros(e, 4, device=device))
-        return planner(state)["action"]
+        return env.make_state(torch.cat([past, newest[:, None]], 1), torch.zeros(e, h, 4, device=device),
+                              torch.zeros(e, h - 1, 10, device=device), goal_latent, torch.zeros(e, 4, device=device))
+
+    @torch.no_grad()
+    def plan():
+        return planner(plan_state())["action"]
 
     tokens = torch.randn(args.forward_batch, h, cfg.num_patches, cfg.token_dim, device=device)
 
@@ -118,6 +143,7 @@ def main():
     fwd_flops = counter.get_total_flops()
     plan_best, plan_mean = timed(plan, device, args.repeats)
     fwd_best, fwd_mean = timed(forward, device, max(args.repeats, 3))
+    fidelity = bf16_fidelity(env, plan_state(), args.samples, args.horizon, top_k) if args.precision == "bf16" else None
     peak = torch.cuda.max_memory_allocated(device) / 2**30 if device.type == "cuda" else None
     print(json.dumps({
         "config": {**vars(args), "top_k": top_k, "num_patches": cfg.num_patches, "token_dim": cfg.token_dim,
@@ -132,6 +158,7 @@ def main():
         "forward_batch": args.forward_batch,
         "forward_flops": fwd_flops,
         "achieved_gflops_forward": round(fwd_flops / fwd_best / 1e9, 1),
+        "bf16_fidelity": fidelity,
         "peak_gpu_memory_gib": peak,
         "machine": {"device": str(device), "malloc_tuned": malloc_tuned(), "torch": torch.__version__, "threads": torch.get_num_threads(),
                     "cpu": platform.processor() or platform.machine(),

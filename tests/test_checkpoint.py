@@ -47,3 +47,31 @@ def test_truncated_or_missing_checkpoint_names_the_file(tmp_path):
         pipeline.load_world_model(path)
     with pytest.raises(CheckpointError, match="does not exist"):
         pipeline.load_world_model(tmp_path / "nothing.pt")
+
+
+def test_crash_mid_epoch_loses_only_the_steps_since_the_last_checkpoint(tmp_path, monkeypatch):
+    from dinowm_rl.train import trainer as trainer_module
+
+    over = ("train.epochs=1", "train.max_steps_per_epoch=5", "train.checkpoint_every=2", "model.dropout=0.1")
+    straight, _ = _train(tiny_config(tmp_path / "a", *over))
+
+    real_call = trainer_module.WindowBatcher.__call__
+    calls = {"n": 0}
+
+    def crash_at_fourth_train_batch(self, starts):
+        calls["n"] += 1
+        if calls["n"] == 4:
+            raise RuntimeError("simulated crash")
+        return real_call(self, starts)
+
+    monkeypatch.setattr(trainer_module.WindowBatcher, "__call__", crash_at_fourth_train_batch)
+    with pytest.raises(RuntimeError, match="simulated crash"):
+        _train(tiny_config(tmp_path / "b", *over))
+    monkeypatch.undo()
+    saved = torch.load(tmp_path / "b" / "run" / "checkpoints" / "last.pt", weights_only=True)
+    assert (saved["epoch"], saved["step_in_epoch"]) == (0, 2)  # the step-2 checkpoint survived
+
+    resumed, trainer = _train(tiny_config(tmp_path / "b", *over, "train.resume=true"))
+    assert trainer.global_step == 5
+    for (name, a), b in zip(straight.state_dict().items(), resumed.state_dict().values()):
+        torch.testing.assert_close(a, b, msg=name)
