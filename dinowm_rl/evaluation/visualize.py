@@ -27,13 +27,18 @@ def write_episode_video(path: Path, episodes: list[list[np.ndarray]], goals: lis
 
     path = Path(path)
     n_t = max(len(f) for f in episodes)
+    scale = max(1, -(-128 // goals[0].shape[0]))  # small CPU-preset frames are enlarged to >= 128 px
+
+    def enlarge(img: np.ndarray) -> np.ndarray:
+        return img.repeat(scale, axis=0).repeat(scale, axis=1) if scale > 1 else img
+
     rows_per_t = []
     for t in range(n_t):
         rows = []
         for frames, goal, label in zip(episodes, goals, labels):
-            frame = frames[min(t, len(frames) - 1)]
-            pair = np.concatenate([frame, np.full((frame.shape[0], 2, 3), 255, np.uint8), goal], axis=1)
-            rows.append(np.concatenate([_label_strip(pair.shape[1], f"{label} t={t}"), pair], axis=0))
+            frame = enlarge(frames[min(t, len(frames) - 1)])
+            pair = np.concatenate([frame, np.full((frame.shape[0], 4, 3), 255, np.uint8), enlarge(goal)], axis=1)
+            rows.append(np.concatenate([_label_strip(pair.shape[1], f"{label} step {t} | goal"), pair], axis=0))
         rows_per_t.append(np.concatenate(rows, axis=0))
     tmp = path.with_name(f".{path.stem}.tmp-{os.getpid()}{path.suffix}")
     if path.suffix == ".gif":
