@@ -18,7 +18,9 @@ from dinowm_rl.model_env import DinoWMEnv
 
 
 class RandomTokenPolicy:
-    """Baseline: action tokens drawn uniformly inside the normalised action bounds."""
+    """Baseline: action tokens from the planner's prior, N(0, 1) in normalised units (i.e. the
+    dataset's action statistics), clipped to the action box. Uniform draws over the whole box
+    would be far larger than any action in the data and a weaker, less informative baseline."""
 
     needs_latents = False
 
@@ -26,8 +28,8 @@ class RandomTokenPolicy:
         self.low, self.high, self.generator = low, high, generator
 
     def __call__(self, state: TensorDictBase) -> TensorDictBase:
-        u = torch.rand((*state.batch_size, self.low.numel()), generator=self.generator)
-        return state.set("action", self.low + u * (self.high - self.low))
+        z = torch.randn((*state.batch_size, self.low.numel()), generator=self.generator)
+        return state.set("action", torch.maximum(torch.minimum(z, self.high), self.low))
 
 
 @dataclass
