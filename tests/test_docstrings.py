@@ -1,0 +1,18 @@
+"""The `Examples:` blocks of public classes run as written."""
+import doctest
+import importlib
+
+import pytest
+
+MODULES = [
+    "dinowm_rl.registry", "dinowm_rl.data.windows", "dinowm_rl.data.normalization", "dinowm_rl.models.predictor",
+    "dinowm_rl.models.world_model", "dinowm_rl.model_env", "dinowm_rl.envs.pusht", "dinowm_rl.envs.registry",
+    "dinowm_rl.encoders.dinov2",
+]
+
+
+@pytest.mark.parametrize("name", MODULES)
+def test_examples_run(name):
+    module = importlib.import_module(name)
+    result = doctest.testmod(module, optionflags=doctest.ELLIPSIS | doctest.NORMALIZE_WHITESPACE)
+    assert result.attempted > 0 and result.failed == 0
