@@ -21,6 +21,7 @@ SCHEMA = {
     "env.goal_offset": _POS_INT,
     "encoder.resolution": _POS_INT,
     "encoder.batch_size": _POS_INT,
+    "encoder.cache": _BOOL,
     "data.n_episodes": ((int,), lambda v: v >= 2, "an integer >= 2 (train and validation need one each)"),
     "data.steps": _POS_INT,
     "data.val_fraction": _FRACTION,

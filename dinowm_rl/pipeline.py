@@ -50,7 +50,12 @@ def build_encoder(cfg, device: torch.device | str = "cpu") -> FrozenEncoder:
                         mean=tuple(e.mean), std=tuple(e.std)).to(device)
 
 
-def prepare_latents(cfg, dataset: TrajectoryDataset, encoder: FrozenEncoder, build: bool = True) -> LatentCache:
+def prepare_latents(cfg, dataset: TrajectoryDataset, encoder: FrozenEncoder, build: bool = True):
+    """The on-disk latent cache (built once), or on-the-fly encoding when ``encoder.cache=false``."""
+    if not cfg.encoder.cache:
+        from dinowm_rl.data.latent_cache import EncodedOnTheFly
+
+        return EncodedOnTheFly(dataset, encoder)
     if build:
         return build_latent_cache(dataset, encoder, batch_size=cfg.encoder.batch_size, progress=cfg.progress)
     from dinowm_rl.data.latent_cache import cache_path

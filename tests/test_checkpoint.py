@@ -75,3 +75,10 @@ def test_crash_mid_epoch_loses_only_the_steps_since_the_last_checkpoint(tmp_path
     assert trainer.global_step == 5
     for (name, a), b in zip(straight.state_dict().items(), resumed.state_dict().values()):
         torch.testing.assert_close(a, b, msg=name)
+
+
+def test_training_without_a_latent_cache(tmp_path):
+    cfg = tiny_config(tmp_path, "encoder.cache=false")
+    _, trainer = _train(cfg)
+    assert len(trainer.history) == 1 and trainer.history[0]["val_loss"] > 0
+    assert not (tmp_path / "data" / "latents").exists()

@@ -87,3 +87,15 @@ def test_staging_folders_of_killed_runs_are_cleaned_and_never_read(tmp_path):
         TrajectoryDataset(tmp_path / "ds")
     generate_dataset(SPEC, tmp_path / "ds", progress=False)
     assert not stale.exists() and (tmp_path / "ds" / "COMPLETE.json").exists()
+
+
+def test_on_the_fly_latents_match_the_cache(tmp_path):
+    from dinowm_rl.data.latent_cache import EncodedOnTheFly
+
+    ds = generate_dataset(SPEC, tmp_path / "ds", progress=False)
+    enc = make_encoder("dinov2_vits14", resolution=28, weights="random", seed=0)
+    cache = build_latent_cache(ds, enc, progress=False)
+    rows = torch.tensor([[0, 3], [7, 20]])
+    live = EncodedOnTheFly(ds, enc)
+    assert live.shape == cache.shape
+    torch.testing.assert_close(live[rows], cache[rows], atol=2e-2, rtol=1e-2)

@@ -17,6 +17,7 @@ def test_paper_preset_keeps_the_paper_sizes():
     assert (cfg.planner.horizon, cfg.planner.num_candidates, cfg.planner.top_k, cfg.planner.optim_steps) == (5, 300, 30, 30)
     assert (cfg.train.batch_size, cfg.train.epochs, cfg.train.lr_predictor, cfg.train.lr_embeddings) == (32, 100, 5e-5, 5e-4)
     assert (cfg.eval.n_episodes, cfg.env.frameskip, cfg.env.goal_offset) == (50, 5, 25)
+    assert cfg.data.n_episodes == 18500 and cfg.encoder.cache is False
 
 
 def test_quick_preset_says_it_is_shrunk_and_untrained():

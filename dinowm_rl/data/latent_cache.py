@@ -55,6 +55,25 @@ class LatentCache:
         return self.latents.shape
 
 
+class EncodedOnTheFly:
+    """Same interface as :class:`LatentCache`, encoding the requested frames at every access.
+
+    For datasets whose latents do not fit on disk (the paper's PushT: ~1.85 M frames x 196
+    patches x 384 x 2 bytes = 280 GB); on a GPU the frozen encoder costs little per batch.
+    """
+
+    def __init__(self, dataset: TrajectoryDataset, encoder: FrozenEncoder):
+        self.dataset, self.encoder = dataset, encoder
+
+    def __getitem__(self, rows: torch.Tensor) -> torch.Tensor:
+        flat = self.encoder(self.dataset.pixels[rows.reshape(-1)]).float()
+        return flat.view(*rows.shape, *flat.shape[1:])
+
+    @property
+    def shape(self) -> torch.Size:
+        return torch.Size([len(self.dataset), self.encoder.num_patches, self.encoder.emb_dim])
+
+
 def cache_path(dataset: TrajectoryDataset, encoder: FrozenEncoder) -> Path:
     return dataset.path / "latents" / encoder.info.cache_key()
 

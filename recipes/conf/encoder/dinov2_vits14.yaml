@@ -5,3 +5,4 @@ weights: hub         # hub (official torch.hub release) | /path/to/file.pth|.saf
 mean: [0.5, 0.5, 0.5]  # pixel normalisation: [-1, 1] as the reference, not ImageNet statistics
 std: [0.5, 0.5, 0.5]
 batch_size: 64       # frames per encoder forward when building the latent cache
+cache: true          # encode every frame once to disk (false: encode each batch on the fly, for huge datasets)

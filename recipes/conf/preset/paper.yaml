@@ -4,11 +4,14 @@
 preset:
   name: paper
   note: paper sizes; data from the scripted explorer, not expert replays
+# Disk: 18,500 x 101 frames stored at 196 px are ~215 GB; their latents would add ~280 GB, so
+# the paper preset encodes on the fly (encoder.cache=false; cheap on a GPU).
 env:
-  render_size: 224
+  render_size: 196
 encoder:
   resolution: 196
   weights: hub
+  cache: false
 data:
   n_episodes: 18500
   steps: 100
