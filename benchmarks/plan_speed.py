@@ -16,6 +16,7 @@ from __future__ import annotations
 import argparse
 import json
 import platform
+import resource
 import time
 
 import torch
@@ -145,6 +146,7 @@ def main():
     fwd_best, fwd_mean = timed(forward, device, max(args.repeats, 3))
     fidelity = bf16_fidelity(env, plan_state(), args.samples, args.horizon, top_k) if args.precision == "bf16" else None
     peak = torch.cuda.max_memory_allocated(device) / 2**30 if device.type == "cuda" else None
+    peak_rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20  # KiB -> GiB (Linux)
     print(json.dumps({
         "config": {**vars(args), "top_k": top_k, "num_patches": cfg.num_patches, "token_dim": cfg.token_dim,
                    "predictor_params_M": round(sum(p.numel() for p in model.predictor.parameters()) / 1e6, 2)},
@@ -160,6 +162,7 @@ def main():
         "achieved_gflops_forward": round(fwd_flops / fwd_best / 1e9, 1),
         "bf16_fidelity": fidelity,
         "peak_gpu_memory_gib": peak,
+        "peak_process_rss_gib": round(peak_rss, 2),
         "machine": {"device": str(device), "malloc_tuned": malloc_tuned(), "torch": torch.__version__, "threads": torch.get_num_threads(),
                     "cpu": platform.processor() or platform.machine(),
                     "gpu": torch.cuda.get_device_name(device) if device.type == "cuda" else None},
