@@ -121,6 +121,7 @@ def run(cfg: DictConfig) -> dict:
         "sizes": {"resolution": info.resolution, "patches": info.num_patches, "history": cfg.model.history,
                   "predictor": OmegaConf.to_container(cfg.model), "planner": OmegaConf.to_container(cfg.planner),
                   "dataset_episodes": cfg.data.n_episodes, "dataset_steps": cfg.data.steps,
+                  "dataset_episodes_moving_object": dataset.meta.get("episodes_moving_object"),
                   "eval_budget_env_steps": cfg.eval.budget, "goal_offset": cfg.env.goal_offset},
         "final_val_loss": history[-1]["val_loss"] if history else None,
         "timings": timings,
