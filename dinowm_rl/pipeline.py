@@ -129,7 +129,9 @@ def load_world_model(path: str | Path, device="cpu") -> tuple[DinoWorldModel, di
 
 
 def checkpoint_path(cfg) -> Path:
-    return Path(cfg.out_dir) / "checkpoints" / LAST
+    """``eval.checkpoint`` if set, else this run's ``${out_dir}/checkpoints/last.pt``."""
+    chosen = cfg.eval.get("checkpoint")
+    return Path(chosen) if chosen else Path(cfg.out_dir) / "checkpoints" / LAST
 
 
 def normalized_action_bounds(cfg, action_norm: Normalizer) -> tuple[torch.Tensor, torch.Tensor]:

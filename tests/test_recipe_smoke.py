@@ -35,6 +35,10 @@ def test_end_to_end_smoke_and_same_seed_same_results(tmp_path):
     # Re-planning from the saved checkpoint with the same seed gives the same episodes and scores.
     again = recipe.run(tiny_config(tmp_path, "stages=[evaluate]"))
     assert again["episodes"] == results["episodes"]
+    # ... also from another out_dir, pointing eval.checkpoint at the saved model
+    elsewhere = recipe.run(tiny_config(tmp_path, "stages=[evaluate]", f"out_dir={tmp_path}/other",
+                                       f"eval.checkpoint={out}/checkpoints/last.pt", "eval.random_baseline=false"))
+    assert elsewhere["episodes"] == results["episodes"]
     assert again["random_episodes"] == results["random_episodes"]
 
 

@@ -30,7 +30,7 @@ def load_checkpoint(path: Path, map_location: str | torch.device = "cpu") -> dic
     path = Path(path)
     if not path.is_file():
         raise CheckpointError(
-            f"checkpoint {str(path)!r} does not exist; train first (stage `train`) or fix `train.resume`/`eval.checkpoint`."
+            f"checkpoint {str(path)!r} does not exist; train first (stage `train`), or point `eval.checkpoint` at an existing last.pt."
         )
     try:
         payload = torch.load(path, map_location=map_location, weights_only=True)

@@ -48,6 +48,7 @@ eval:
   parallel: 10            # episodes planned together in one batch
   video_episodes: 4       # episodes shown in the video
   random_baseline: true   # also run random action tokens on the same episodes
+  checkpoint: null        # world model to plan with when `train` is not a stage (null: ${out_dir}/checkpoints/last.pt)
 
 hydra:
   run:
