@@ -15,6 +15,7 @@ from dinowm_rl.data import (DatasetSpec, FrameskipWindows, LatentCache, Normaliz
                             build_latent_cache, generate_dataset, split_episodes)
 from dinowm_rl.encoders import FrozenEncoder, make_encoder
 from dinowm_rl.envs import ENVS, make_env
+from dinowm_rl.errors import CheckpointError
 from dinowm_rl.model_env import DinoWMEnv
 from dinowm_rl.models import DinoWorldModel, WorldModelConfig
 from dinowm_rl.train import TrainConfig, Trainer, WindowBatcher, export_safetensors, load_checkpoint
@@ -120,9 +121,20 @@ def train_world_model(cfg, dataset, latents, splits: Splits, encoder: FrozenEnco
     return model.eval(), trainer
 
 
-def load_world_model(path: str | Path, device="cpu") -> tuple[DinoWorldModel, dict]:
-    """A trained model from ``last.pt`` on any device, plus the checkpoint's metadata."""
+def load_world_model(path: str | Path, device="cpu", encoder: FrozenEncoder | None = None) -> tuple[DinoWorldModel, dict]:
+    """A trained model from ``last.pt`` on any device, plus the checkpoint's metadata.
+
+    With ``encoder``, refuse a checkpoint trained on other latents (encoder, weights or resolution).
+    """
     payload = load_checkpoint(Path(path), map_location=device)
+    trained_on = payload.get("encoder", {})
+    if encoder is not None and trained_on:
+        now = {"name": encoder.info.name, "weights_id": encoder.info.weights_id, "resolution": encoder.info.resolution}
+        if now != trained_on:
+            raise CheckpointError(
+                f"checkpoint {str(path)!r} was trained on encoder latents {trained_on}, but the config gives {now}; "
+                f"set encoder.name/encoder.weights/encoder.resolution to match it."
+            )
     model = DinoWorldModel(WorldModelConfig(**payload["world_model_config"]))
     model.load_state_dict(payload["model"])
     return model.to(device).eval(), payload

@@ -21,6 +21,7 @@ from omegaconf import DictConfig, OmegaConf
 
 from dinowm_rl import pipeline
 from dinowm_rl.config import resolve_device, validate_config
+from dinowm_rl.data import Normalizer
 from dinowm_rl.data.atomic import write_json_atomic
 from dinowm_rl.envs import make_env
 from dinowm_rl.errors import DinoWMError
@@ -60,9 +61,11 @@ def run(cfg: DictConfig) -> dict:
     if "train" in stages:
         model, trainer = pipeline.train_world_model(cfg, dataset, latents, splits, encoder, device)
         history, steps = trainer.history, trainer.steps
+        action_norm, proprio_norm = splits.action_norm, splits.proprio_norm
     else:
-        model, payload = pipeline.load_world_model(pipeline.checkpoint_path(cfg), device)
+        model, payload = pipeline.load_world_model(pipeline.checkpoint_path(cfg), device, encoder=encoder)
         history, steps = payload["history"], payload["steps"]
+        action_norm, proprio_norm = (Normalizer.from_dict(payload["normalizers"][k]) for k in ("action", "proprio"))
     plot_losses(out / "losses.png", history, steps)
     timings["train_s"] = time.time() - t
 
@@ -70,10 +73,10 @@ def run(cfg: DictConfig) -> dict:
     if "evaluate" in stages:
         # 4. The world model as a TorchRL env, and TorchRL's CEMPlanner planning in it.
         t = time.time()
-        model_env = pipeline.make_model_env(cfg, model, splits.action_norm, device)
+        model_env = pipeline.make_model_env(cfg, model, action_norm, device)
         planner_options = {k: v for k, v in OmegaConf.to_container(cfg.planner).items() if k != "name"}
         planner = make_planner(cfg.planner.name, model_env, **planner_options)  # "cem": torchrl's CEMPlanner
-        mpc = LatentMPC(model_env, encoder, splits.action_norm, splits.proprio_norm, cfg.env.frameskip)
+        mpc = LatentMPC(model_env, encoder, action_norm, proprio_norm, cfg.env.frameskip)
 
         # 5. Fixed protocol: goals 25 env steps ahead on validation trajectories, fixed budget.
         new_env = lambda: make_env(cfg.env.name, render_size=cfg.env.render_size, **cfg.env.options)  # noqa: E731

@@ -82,3 +82,12 @@ def test_training_without_a_latent_cache(tmp_path):
     _, trainer = _train(cfg)
     assert len(trainer.history) == 1 and trainer.history[0]["val_loss"] > 0
     assert not (tmp_path / "data" / "latents").exists()
+
+
+def test_a_checkpoint_refuses_latents_of_another_encoder(tmp_path):
+    cfg = tiny_config(tmp_path)
+    _train(cfg)
+    other = pipeline.build_encoder(tiny_config(tmp_path, "seed=3"))  # random weights with another seed
+    with pytest.raises(CheckpointError, match="trained on encoder latents"):
+        pipeline.load_world_model(pipeline.checkpoint_path(cfg), encoder=other)
+    pipeline.load_world_model(pipeline.checkpoint_path(cfg), encoder=pipeline.build_encoder(cfg))
