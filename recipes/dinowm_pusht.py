@@ -36,6 +36,7 @@ log = logging.getLogger("dinowm_pusht")
 
 def run(cfg: DictConfig) -> dict:
     t_start = time.time()
+    logging.getLogger("torchrl").setLevel(logging.WARNING)  # its per-storage INFO lines drown the progress bars
     validate_config(cfg)
     device = resolve_device(cfg.device)
     stages = set(cfg.stages)
