@@ -9,7 +9,6 @@ checkpoints/ (last.pt, world_model.safetensors + .json).
 """
 from __future__ import annotations
 
-import json
 import logging
 import sys
 import time

@@ -8,7 +8,7 @@ as the next distribution) and keeps the final mean plan in ``last_plan``.
 from __future__ import annotations
 
 import torch
-from tensordict import TensorDict, TensorDictBase
+from tensordict import TensorDictBase
 from torchrl.modules import CEMPlanner
 
 
