@@ -16,7 +16,6 @@ from dinowm_rl.data import (DatasetSpec, FrameskipWindows, LatentCache, Normaliz
 from dinowm_rl.encoders import FrozenEncoder, make_encoder
 from dinowm_rl.envs import ENVS, make_env
 from dinowm_rl.errors import CheckpointError
-from dinowm_rl.model_env import DinoWMEnv
 from dinowm_rl.models import DinoWorldModel, WorldModelConfig
 from dinowm_rl.train import TrainConfig, Trainer, WindowBatcher, export_safetensors, load_checkpoint
 from dinowm_rl.train.checkpoint import LAST
@@ -153,8 +152,3 @@ def normalized_action_bounds(cfg, action_norm: Normalizer) -> tuple[torch.Tensor
     high = spec.space.high.repeat(cfg.env.frameskip)
     mean, std = action_norm.mean.repeat(cfg.env.frameskip), action_norm.std.repeat(cfg.env.frameskip)
     return (low - mean) / std, (high - mean) / std
-
-
-def make_model_env(cfg, model: DinoWorldModel, action_norm: Normalizer, device) -> DinoWMEnv:
-    low, high = normalized_action_bounds(cfg, action_norm)
-    return DinoWMEnv(model, low, high, alpha=cfg.env.alpha, precision=cfg.planner.precision, device=device)

@@ -18,7 +18,7 @@ import hydra
 import torch
 from omegaconf import DictConfig, OmegaConf
 
-from dinowm_rl import pipeline
+from dinowm_rl import DinoWMEnv, pipeline
 from dinowm_rl.config import resolve_device, validate_config
 from dinowm_rl.data import Normalizer
 from dinowm_rl.data.atomic import write_json_atomic
@@ -73,9 +73,13 @@ def run(cfg: DictConfig) -> dict:
     if "evaluate" in stages:
         # 4. The world model as a TorchRL env, and TorchRL's CEMPlanner planning in it.
         t = time.time()
-        model_env = pipeline.make_model_env(cfg, model, action_norm, device)
+        low, high = pipeline.normalized_action_bounds(cfg, action_norm)  # env's action box, normalised
+        model_env = DinoWMEnv(model, low, high, alpha=cfg.env.alpha, precision=cfg.planner.precision, device=device)
+        # planner=cem builds torchrl.modules.CEMPlanner(model_env, planning_horizon, optim_steps,
+        # num_candidates, top_k), unmodified; other registry entries plug in the same way.
         planner_options = {k: v for k, v in OmegaConf.to_container(cfg.planner).items() if k != "name"}
-        planner = make_planner(cfg.planner.name, model_env, **planner_options)  # "cem": torchrl's CEMPlanner
+        planner = make_planner(cfg.planner.name, model_env, **planner_options)
+        log.info("planning with %s.%s in DinoWMEnv", type(planner).__module__, type(planner).__name__)
         mpc = LatentMPC(model_env, encoder, action_norm, proprio_norm, cfg.env.frameskip)
 
         # 5. Fixed protocol: goals 25 env steps ahead on validation trajectories, fixed budget.

@@ -87,3 +87,14 @@ def test_plan_cem_is_torchrl_cem_plus_its_whole_plan():
     for t in range(3):
         state = env.step(state.set("action", planner.last_plan[:, t]))["next"]
     assert (state["goal_distance"] < 0.05).all()
+
+
+def test_registry_cem_is_torchrl_cem_planner_itself(tiny_wm_config):
+    from dinowm_rl.errors import ConfigError
+    from dinowm_rl.planners import make_planner
+
+    env = _env(tiny_wm_config)
+    planner = make_planner("cem", env, horizon=2, num_candidates=8, top_k=2, optim_steps=1)
+    assert type(planner) is CEMPlanner
+    with pytest.raises(ConfigError, match="planner.top_k"):
+        make_planner("cem", env, top_k=1)
