@@ -3,8 +3,8 @@
 glibc serves every allocation above its mmap threshold (128 KiB, adapting up to 32 MiB) with
 a fresh ``mmap`` and returns it on free, so each reuse page-faults and the kernel zeroes the
 pages again. A CEM iteration allocates and frees tens of MB per predictor call; on these CPUs
-that cost as much as the matmuls (quick-preset CEM, 10 episodes: 10.5 s -> 4.7 s per plan,
-system time 27 s -> 6 s). ``mallopt`` cannot raise the threshold past 32 MiB, the
+that cost as much as the matmuls (quick-size predictor, CEM 64 x 4 over 10 episodes: 18.1 s ->
+8.1 s per plan, system time 79 s -> 5 s; paper-size anchor in fp32: 33.7 s -> 23.3 s). ``mallopt`` cannot raise the threshold past 32 MiB, the
 ``MALLOC_MMAP_THRESHOLD_`` environment variable can, and glibc reads it only at start-up:
 entry points therefore re-execute themselves once with it set.
 """
