@@ -57,3 +57,22 @@ def test_executing_several_actions_per_plan(tmp_path):
 def test_bad_config_values_name_the_key(tmp_path, override, key):
     with pytest.raises(ConfigError, match=key.replace(".", r"\.")):
         _recipe().run(tiny_config(tmp_path, override))
+
+
+def test_the_command_line_entry_point(tmp_path):
+    """`python recipes/dinowm_pusht.py ...` itself: hydra, the allocator re-exec, exit codes."""
+    import subprocess
+    import sys
+
+    from helpers import TINY
+
+    args = [sys.executable, str(RECIPE), *TINY, f"out_dir={tmp_path}/run", f"data.dir={tmp_path}/data",
+            "eval.n_episodes=1", "eval.parallel=1", "eval.video_episodes=0", "eval.random_baseline=false"]
+    done = subprocess.run(args, capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr[-2000:]
+    saved = json.loads((tmp_path / "run" / "results.json").read_text())
+    assert saved["n_episodes"] == 1 and saved["malloc_tuned"] is True
+
+    bad = subprocess.run([*args, "train.batch_size=0"], capture_output=True, text=True, timeout=300)
+    assert bad.returncode == 2
+    assert "train.batch_size" in bad.stdout + bad.stderr and "Traceback" not in bad.stdout + bad.stderr
