@@ -93,6 +93,8 @@ def main():
     p.add_argument("--device", default="cpu")
     p.add_argument("--threads", type=int, default=0, help="torch threads (0 = torch default)")
     p.add_argument("--repeats", type=int, default=2)
+    p.add_argument("--no-shared-prefix", action="store_true",
+                   help="recompute history frames shared by all candidates for every candidate (for comparison)")
     p.add_argument("--forward-batch", type=int, default=32, help="batch of the single-forward timing")
     args = p.parse_args()
     if args.threads:
@@ -106,6 +108,7 @@ def main():
                            dim_head=args.dim_head, mlp_dim=args.mlp_dim)
     model = DinoWorldModel(cfg).to(device).eval()
     env = DinoWMEnv(model, -3 * torch.ones(10), 3 * torch.ones(10), precision=args.precision, device=device)
+    env.world_model[0].module.share_prefix = not args.no_shared_prefix
     top_k = args.top_k or max(2, args.samples // 10)
     planner = CEMPlanner(env, planning_horizon=args.horizon, optim_steps=args.iterations,
                          num_candidates=args.samples, top_k=top_k)

@@ -43,12 +43,14 @@ def precision_context(precision: str, device: torch.device):
 class LatentTransition(nn.Module):
     """Advances the latent history by one predicted frame (a TensorDictModule body)."""
 
-    def __init__(self, world_model: DinoWorldModel, precision: str = "fp32"):
+    def __init__(self, world_model: DinoWorldModel, precision: str = "fp32", share_prefix: bool = True):
         super().__init__()
         self.world_model = world_model
         self.precision = precision
+        self.share_prefix = share_prefix  # compute history frames common to all candidates once
 
     def forward(self, visual, proprio, actions, history_len, action):
+        shared = self._shared_prefix(visual, proprio, actions, history_len) if self.share_prefix else 0
         batch = history_len.shape[:-1]
         h = visual.shape[-3]
         visual = visual.reshape(-1, *visual.shape[-3:])  # (N, H, P, E)
@@ -61,11 +63,19 @@ class LatentTransition(nn.Module):
         next_visual = torch.empty_like(visual[:, 0])
         next_proprio = torch.empty_like(proprio[:, 0])
         with precision_context(self.precision, visual.device):
-            # Planning batches share one history length; mixed lengths are grouped.
-            for t in n.unique().tolist():
-                sel = n == t
-                z, p = self.world_model.predict_next(visual[sel, :t], proprio[sel, :t], actions[sel, :t])
-                next_visual[sel], next_proprio[sel] = z.to(visual.dtype), p.to(proprio.dtype)
+            if shared:
+                # Planner candidates (last batch dim) share their oldest frames: computed once.
+                t = int(n[0])
+                grouped = (x[:, :t].reshape(-1, batch[-1], t, *x.shape[2:]) for x in (visual, proprio, actions))
+                z, p = self.world_model.predict_next_shared(*grouped, shared=shared)
+                next_visual.copy_(z.reshape_as(next_visual))
+                next_proprio.copy_(p.reshape_as(next_proprio))
+            else:
+                # One predictor call per history length present (planning batches have one).
+                for t in n.unique().tolist():
+                    sel = n == t
+                    z, p = self.world_model.predict_next(visual[sel, :t], proprio[sel, :t], actions[sel, :t])
+                    next_visual[sel], next_proprio[sel] = z.to(visual.dtype), p.to(proprio.dtype)
 
         full = n >= h
         slot = n.clamp(max=h - 1)
@@ -78,6 +88,36 @@ class LatentTransition(nn.Module):
             out.append(torch.where(keep, shifted, written).reshape(*batch, *hist.shape[1:]))
         new_len = torch.where(full, n, n + 1).reshape(*batch, 1)
         return (*out, new_len)
+
+
+    @staticmethod
+    def _shared_prefix(visual, proprio, actions, history_len) -> int:
+        """How many oldest history slots are identical along the last batch dimension (where
+        TorchRL planners put their candidates); 0 when that does not apply.
+
+        The newest slot never counts: this step writes each candidate's own action there. The
+        check is one pass over the history, far cheaper than the predictor work it saves.
+        """
+        dims = history_len.dim()  # batch dims + 1
+        if dims < 2 or history_len.shape[-2] < 2:
+            return 0
+        n = history_len.reshape(-1)
+        t = int(n[0])
+        if t < 2 or bool(n.min() != n.max()):
+            return 0
+        same = torch.ones(t - 1, dtype=torch.bool, device=visual.device)
+        for hist in (visual, proprio, actions):
+            same &= _slots_equal(hist, dims, t - 1)
+        return int(same.long().cumprod(0).sum())
+
+
+def _slots_equal(hist: torch.Tensor, batch_dims: int, slots: int) -> torch.Tensor:
+    """``(slots,)``: whether each of the first ``slots`` history slots is equal across the
+    last batch dimension. ``hist``: ``(*B, H, ...)`` with ``len(B) == batch_dims - 1``."""
+    h = hist.narrow(batch_dims - 1, 0, slots)  # (*B, slots, ...)
+    first = h.narrow(batch_dims - 2, 0, 1)
+    eq = (h == first).movedim(batch_dims - 1, 0).reshape(slots, -1)
+    return eq.all(dim=1)
 
 
 def latent_goal_distance(visual, proprio, goal_visual, goal_proprio, alpha: float) -> torch.Tensor:

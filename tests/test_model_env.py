@@ -98,3 +98,30 @@ def test_registry_cem_is_torchrl_cem_planner_itself(tiny_wm_config):
     assert type(planner) is CEMPlanner
     with pytest.raises(ConfigError, match="planner.top_k"):
         make_planner("cem", env, top_k=1)
+
+
+def test_shared_history_is_computed_once_and_changes_nothing(tiny_wm_config):
+    """Candidates that share their oldest frames (as planners produce) get the same rollout
+    through the shared-prefix path as through one independent forward each."""
+    from dinowm_rl.model_env import LatentTransition
+
+    env = _env(tiny_wm_config)
+    b, p, e = 2, 4, 8
+    state = env.make_state(torch.randn(b, 3, p, e), torch.randn(b, 3, 2), torch.randn(b, 2, 4),
+                           torch.randn(b, p, e), torch.randn(b, 2))
+    cands = state.unsqueeze(-1).expand(b, 6).clone()  # (episodes, candidates), as CEMPlanner builds
+    actions = torch.randn(b, 6, 4, 4)
+    transition = env.world_model[0].module
+    assert LatentTransition._shared_prefix(*(cands[k] for k in ("visual_history", "proprio_history",
+                                                                 "action_history", "history_len"))) == 2
+    calls = []
+    original = transition.world_model.predict_next_shared
+    transition.world_model.predict_next_shared = lambda *a, **k: calls.append(k["shared"]) or original(*a, **k)
+    fast = cands.clone()
+    slow = cands.reshape(-1).clone()  # one batch dim: nothing is treated as shared
+    for t in range(4):
+        fast = env.step(fast.set("action", actions[..., t, :]))["next"]
+        slow = env.step(slow.set("action", actions[..., t, :].reshape(-1, 4)))["next"]
+    assert calls == [2, 1]  # frames shared at steps 1 and 2, none once predictions fill the window
+    torch.testing.assert_close(fast["visual_history"].reshape(-1, 3, p, e), slow["visual_history"], atol=1e-5, rtol=1e-5)
+    torch.testing.assert_close(fast["goal_distance"].reshape(-1, 1), slow["goal_distance"], atol=1e-5, rtol=1e-5)

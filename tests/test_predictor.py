@@ -63,3 +63,12 @@ def test_world_model_loss_excludes_action_dims_and_trains(tiny_wm_config):
     # predict_next returns (visual, proprio embedding) of the next frame
     v, pe = wm.predict_next(z[:, :3], wm.embed_proprio(p[:, :3]), a)
     assert v.shape == (8, 4, 8) and pe.shape == (8, tiny_wm_config.proprio_emb_dim)
+
+
+def test_shared_prefix_forward_equals_independent_forwards():
+    net = _net()
+    for s, u in [(2, 1), (1, 2), (1, 1)]:
+        prefix, suffix = torch.randn(2, s, 4, 16), torch.randn(2, 5, u, 4, 16)
+        full = torch.cat([prefix[:, None].expand(-1, 5, -1, -1, -1), suffix], 2).reshape(10, s + u, 4, 16)
+        expected = net(full, last_frame_only=True)[:, 0].view(2, 5, 4, 16)
+        torch.testing.assert_close(net.forward_shared_prefix(prefix, suffix), expected, atol=1e-5, rtol=1e-5)

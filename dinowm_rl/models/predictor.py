@@ -117,3 +117,38 @@ class CausalFramePredictor(nn.Module):
             x = x + ff(x)
         x = self.norm(x)
         return x.view(b, -1, p, d)
+
+    def forward_shared_prefix(self, prefix: torch.Tensor, suffix: torch.Tensor) -> torch.Tensor:
+        """The last slot's prediction when ``N`` sequences share their first ``s`` frames.
+
+        ``prefix`` ``(B, s, P, D)`` is computed once per group and its keys/values reused by the
+        ``N`` continuations ``suffix`` ``(B, N, u, P, D)``; equal to ``forward(cat(prefix, suffix),
+        last_frame_only=True)`` for each continuation (the causal mask makes the prefix's hidden
+        states independent of what follows). Returns ``(B, N, P, D)``.
+        """
+        b, s, p, d = prefix.shape
+        n, u = suffix.shape[1], suffix.shape[2]
+        if s + u > self.num_frames or p != self.num_patches:
+            raise ValueError(f"predictor built for <= {self.num_frames} frames of {self.num_patches} patches")
+        xp = prefix.reshape(b, s * p, d) + self.pos_embedding[:, : s * p]
+        xs = suffix.reshape(b * n, u * p, d) + self.pos_embedding[:, s * p : (s + u) * p]
+        mask_p = self.mask[: s * p, : s * p]
+        mask_s = self.mask[s * p : (s + u) * p, : (s + u) * p]
+        last = len(self.layers) - 1
+        for i, (attn, ff) in enumerate(self.layers):
+            qp, kp, vp = (attn._split(t) for t in attn.to_qkv(attn.norm(xp)).chunk(3, dim=-1))
+            qs, ks, vs = (attn._split(t) for t in attn.to_qkv(attn.norm(xs)).chunk(3, dim=-1))
+            k = torch.cat([kp.repeat_interleave(n, dim=0), ks], dim=2)
+            v = torch.cat([vp.repeat_interleave(n, dim=0), vs], dim=2)
+            if i == last:  # only the last frame's queries matter; they attend to everything
+                out = F.scaled_dot_product_attention(qs[:, :, -p:], k, v)
+                xs = xs[:, -p:] + attn.to_out(out.transpose(1, 2).reshape(b * n, p, -1))
+                xs = xs + ff(xs)
+                break
+            out = F.scaled_dot_product_attention(qs, k, v, attn_mask=mask_s)
+            xs = xs + attn.to_out(out.transpose(1, 2).reshape(b * n, u * p, -1))
+            xs = xs + ff(xs)
+            out = F.scaled_dot_product_attention(qp, kp, vp, attn_mask=mask_p)
+            xp = xp + attn.to_out(out.transpose(1, 2).reshape(b, s * p, -1))
+            xp = xp + ff(xp)
+        return self.norm(xs).view(b, n, p, d)

@@ -112,3 +112,13 @@ class DinoWorldModel(nn.Module):
         e = self.config.emb_dim
         # Proprio is read from the first patch's slot, as the reference does.
         return pred[..., :e], pred[:, 0, e : e + self.config.proprio_emb_dim]
+
+    def predict_next_shared(self, visual, proprio_emb, action, shared: int) -> tuple[torch.Tensor, torch.Tensor]:
+        """:meth:`predict_next` for ``(B, N, T, ...)`` histories whose first ``shared`` frames
+        are the same for all ``N``: those frames are computed once. Returns ``(B, N, P, E), (B, N, 10)``."""
+        b, n, t = visual.shape[:3]
+        prefix = self.tokens(visual[:, 0, :shared], proprio_emb[:, 0, :shared], action[:, 0, :shared])
+        suffix = self.tokens(*(x[:, :, shared:].flatten(0, 1) for x in (visual, proprio_emb, action)))
+        pred = self.predictor.forward_shared_prefix(prefix, suffix.view(b, n, t - shared, *suffix.shape[2:]))
+        e = self.config.emb_dim
+        return pred[..., :e], pred[:, :, 0, e : e + self.config.proprio_emb_dim]
