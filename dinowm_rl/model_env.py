@@ -79,13 +79,10 @@ class LatentTransition(nn.Module):
 
         full = n >= h
         slot = n.clamp(max=h - 1)
+        all_full, none_full = bool(full.all()), not bool(full.any())
         out = []
         for hist, new in ((visual, next_visual), (proprio, next_proprio), (actions, torch.zeros_like(actions[:, 0]))):
-            written = hist.clone()
-            written[rows, slot] = new
-            shifted = torch.cat([hist[:, 1:], new.unsqueeze(1)], dim=1)
-            keep = full.view(-1, *([1] * (hist.dim() - 1)))
-            out.append(torch.where(keep, shifted, written).reshape(*batch, *hist.shape[1:]))
+            out.append(_push(hist, new, full, slot, all_full, none_full).reshape(*batch, *hist.shape[1:]))
         new_len = torch.where(full, n, n + 1).reshape(*batch, 1)
         return (*out, new_len)
 
@@ -95,8 +92,9 @@ class LatentTransition(nn.Module):
         """How many oldest history slots are identical along the last batch dimension (where
         TorchRL planners put their candidates); 0 when that does not apply.
 
-        The newest slot never counts: this step writes each candidate's own action there. The
-        check is one pass over the history, far cheaper than the predictor work it saves.
+        The newest slot never counts: this step writes each candidate's own action there.
+        Slots are compared oldest first, cheapest tensor first, stopping at the first that
+        differs, so steps with nothing shared cost one comparison of an action slot.
         """
         dims = history_len.dim()  # batch dims + 1
         if dims < 2 or history_len.shape[-2] < 2:
@@ -105,19 +103,31 @@ class LatentTransition(nn.Module):
         t = int(n[0])
         if t < 2 or bool(n.min() != n.max()):
             return 0
-        same = torch.ones(t - 1, dtype=torch.bool, device=visual.device)
-        for hist in (visual, proprio, actions):
-            same &= _slots_equal(hist, dims, t - 1)
-        return int(same.long().cumprod(0).sum())
+        shared = 0
+        while shared < t - 1 and all(_slot_equal(x, dims, shared) for x in (actions, proprio, visual)):
+            shared += 1
+        return shared
 
 
-def _slots_equal(hist: torch.Tensor, batch_dims: int, slots: int) -> torch.Tensor:
-    """``(slots,)``: whether each of the first ``slots`` history slots is equal across the
-    last batch dimension. ``hist``: ``(*B, H, ...)`` with ``len(B) == batch_dims - 1``."""
-    h = hist.narrow(batch_dims - 1, 0, slots)  # (*B, slots, ...)
-    first = h.narrow(batch_dims - 2, 0, 1)
-    eq = (h == first).movedim(batch_dims - 1, 0).reshape(slots, -1)
-    return eq.all(dim=1)
+def _slot_equal(hist: torch.Tensor, dims: int, slot: int) -> bool:
+    """Whether history slot ``slot`` is equal across the last batch dimension.
+    ``hist``: ``(*B, H, ...)`` with ``len(B) == dims - 1``."""
+    h = hist.select(dims - 1, slot)  # (*B, ...)
+    return bool((h == h.narrow(dims - 2, 0, 1)).all())
+
+
+def _push(hist, new, full, slot, all_full: bool, none_full: bool) -> torch.Tensor:
+    """Append ``new`` ``(N, ...)`` to ``hist`` ``(N, H, ...)``: written after the last valid slot,
+    or shifting the window left where it is full. Planning batches are uniformly one or the
+    other, so only the needed branch is built."""
+    if all_full:
+        return torch.cat([hist[:, 1:], new.unsqueeze(1)], dim=1)
+    written = hist.clone()
+    written[torch.arange(len(slot), device=slot.device), slot] = new
+    if none_full:
+        return written
+    shifted = torch.cat([hist[:, 1:], new.unsqueeze(1)], dim=1)
+    return torch.where(full.view(-1, *([1] * (hist.dim() - 1))), shifted, written)
 
 
 def latent_goal_distance(visual, proprio, goal_visual, goal_proprio, alpha: float) -> torch.Tensor:

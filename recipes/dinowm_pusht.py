@@ -22,7 +22,7 @@ from dinowm_rl import DinoWMEnv, pipeline
 from dinowm_rl.config import resolve_device, validate_config
 from dinowm_rl.data import Normalizer
 from dinowm_rl.data.atomic import write_json_atomic
-from dinowm_rl.envs import make_env
+from dinowm_rl.envs import ENVS, make_env
 from dinowm_rl.errors import DinoWMError
 from dinowm_rl.evaluation import plot_losses, run_protocol, sample_eval_episodes, write_episode_video
 from dinowm_rl.evaluation.runner import score_start_states
@@ -109,7 +109,7 @@ def run(cfg: DictConfig) -> dict:
             "n_episodes": len(episodes),
             "planner_summary": summary(planned),
             "random_summary": summary(random),
-            "start_summary": score_start_states(episodes, type(new_env()).eval_state),
+            "start_summary": score_start_states(episodes, ENVS.get(cfg.env.name).eval_state),
             "episodes": planned["episodes"],
             "random_episodes": random["episodes"],
             "plan_seconds": planned["seconds"],

@@ -20,7 +20,6 @@ def run_protocol(mpc: LatentMPC, make_env, episodes: list[EvalEpisode], budget_t
 
     ``record`` episodes (the first ones) keep every frame for the video.
     """
-    eval_state = None
     scores, frames = [], []
     t0 = time.time()
     for start in tqdm(range(0, len(episodes), parallel), desc=desc, unit="batch"):

@@ -87,11 +87,12 @@ class LatentMPC:
         observe()
         h = self.history
         low, high = (b.cpu() for b in (self.model_env.action_spec.space.low, self.model_env.action_spec.space.high))
+        no_actions = goal_p.new_zeros(n_env, 0, low.numel())  # a history of one frame has none
         executed = 0
         while executed < budget_tokens:
             if needs_latents:
                 t = min(len(visual_h), h)
-                acts = torch.stack(action_h[len(action_h) - (t - 1):], 1) if t > 1 else goal_p.new_zeros(n_env, 0, low.numel())
+                acts = torch.stack(action_h[len(action_h) - (t - 1):], 1) if t > 1 else no_actions
                 state = self.model_env.make_state(
                     torch.stack(visual_h[-t:], 1), torch.stack(proprio_h[-t:], 1), acts, goal_visual, goal_p
                 )
@@ -117,7 +118,7 @@ class LatentMPC:
             del visual_h[:-h], proprio_h[:-h], action_h[:-h]
         rollout = Rollout([o["state"].numpy().astype(np.float64) for o in obs], frames)
         if needs_latents:
-            final = self.model_env.make_state(visual_h[-1][:, None], proprio_h[-1][:, None],
-                                              goal_p.new_zeros(n_env, 0, low.numel()), goal_visual, goal_p)
+            final = self.model_env.make_state(visual_h[-1][:, None], proprio_h[-1][:, None], no_actions,
+                                              goal_visual, goal_p)
             rollout.final_latent_distance = final["goal_distance"].squeeze(-1).tolist()
         return rollout
