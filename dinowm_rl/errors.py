@@ -9,6 +9,13 @@ class ConfigError(DinoWMError, ValueError):
     """A config value has the wrong type or range. The message names the key."""
 
 
+class UnknownNameError(ConfigError, KeyError):
+    """A config names a registry entry (env, encoder, planner, model) that does not exist."""
+
+    def __str__(self) -> str:  # KeyError would quote the message
+        return str(self.args[0]) if self.args else ""
+
+
 class DataError(DinoWMError):
     """A dataset or latent cache on disk is missing, incomplete or corrupt. The message names the path."""
 

@@ -3,6 +3,8 @@ from __future__ import annotations
 
 from typing import Callable, Generic, TypeVar
 
+from dinowm_rl.errors import UnknownNameError
+
 T = TypeVar("T")
 
 
@@ -41,7 +43,7 @@ class Registry(Generic[T]):
             return self._entries[name]
         except KeyError:
             known = ", ".join(sorted(self._entries)) or "(none)"
-            raise KeyError(
+            raise UnknownNameError(
                 f"unknown {self.kind} {name!r}; known {self.kind}s: {known}. "
                 f"Set `{self.kind}=<name>` to one of them."
             ) from None
