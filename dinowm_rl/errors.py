@@ -16,6 +16,10 @@ class UnknownNameError(ConfigError, KeyError):
         return str(self.args[0]) if self.args else ""
 
 
+class MissingDependencyError(ConfigError):
+    """The chosen entry needs an optional package that is not installed; the message names the pip command."""
+
+
 class DataError(DinoWMError):
     """A dataset or latent cache on disk is missing, incomplete or corrupt. The message names the path."""
 
