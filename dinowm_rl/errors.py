@@ -24,6 +24,10 @@ class DataError(DinoWMError):
     """A dataset or latent cache on disk is missing, incomplete or corrupt. The message names the path."""
 
 
+class StaleLatentsError(DataError):
+    """A latent cache belongs to another dataset (content or row count differ)."""
+
+
 class CheckpointError(DinoWMError):
     """A checkpoint or weights file cannot be used. The message names the path."""
 

@@ -45,7 +45,7 @@ def test_interrupted_generation_leaves_nothing_that_looks_complete(tmp_path, mon
     with pytest.raises(KeyboardInterrupt):
         generate_dataset(SPEC, tmp_path / "ds", progress=False)
     assert not (tmp_path / "ds").exists()
-    assert list(tmp_path.iterdir()) == []  # the staging folder is gone too
+    assert [p.name for p in tmp_path.iterdir()] == [".ds.lock"]  # the staging folder is gone too
     with pytest.raises(DataError, match="ds"):
         TrajectoryDataset(tmp_path / "ds")
 
@@ -75,7 +75,7 @@ def test_latent_cache_encodes_once_is_keyed_by_encoder_and_detects_corruption(tm
     with open(cache.path / "latents.memmap", "r+b") as f:
         f.truncate(100)
     with pytest.raises(DataError, match="wrong size"):
-        LatentCache(cache.path)
+        LatentCache(cache.path, ds)
 
 
 def test_staging_folders_of_killed_runs_are_cleaned_and_never_read(tmp_path):
@@ -83,6 +83,7 @@ def test_staging_folders_of_killed_runs_are_cleaned_and_never_read(tmp_path):
     stale = tmp_path / ".ds.partial-999999999"
     stale.mkdir()
     (stale / "COMPLETE.json").write_text("{}")
+    (stale / ".dinowm-rl.json").write_text('{"kind": "dataset"}')
     with pytest.raises(DataError):
         TrajectoryDataset(tmp_path / "ds")
     generate_dataset(SPEC, tmp_path / "ds", progress=False)

@@ -7,10 +7,11 @@ A dataset folder is a TorchRL ``LazyMemmapStorage`` dump with one row per frame:
 Row ``t`` of an episode holds frame ``t`` and the raw action taken there; each episode has
 ``steps + 1`` frames, and its last row's action is zero padding (``step == steps``).
 The folder is built under a temporary name and renamed only once complete, with
-``COMPLETE.json`` (the generation spec and counts) written last.
+``COMPLETE.json`` (the generation spec, counts and a content digest of every file) written last.
 """
 from __future__ import annotations
 
+import json
 import logging
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -21,11 +22,15 @@ from tensordict import TensorDict
 from torchrl.data import LazyMemmapStorage
 from tqdm.auto import tqdm
 
-from dinowm_rl.data.atomic import COMPLETE_MARKER, read_complete_marker, staged_directory, write_json_atomic
+from dinowm_rl.data.atomic import (COMPLETE_MARKER, OWNER_MARKER, check_replaceable, content_digest, digest_id,
+                                   folder_lock, owner_kind, read_complete_marker, staged_directory, verify_digest,
+                                   write_json_atomic)
 from dinowm_rl.envs import ENVS
 from dinowm_rl.errors import DataError
 
 log = logging.getLogger(__name__)
+DATASET_KIND = "dataset"
+FORMAT_VERSION = 2  # 2: ownership marker + per-file content digest in COMPLETE.json
 
 
 @dataclass
@@ -69,23 +74,35 @@ def collect_episode(env, explorer, steps: int) -> TensorDict:
 
 
 def generate_dataset(spec: DatasetSpec, path: Path, progress: bool = True) -> "TrajectoryDataset":
-    """Generate ``spec`` into ``path`` (reusing it if a complete dataset with the same spec is there)."""
+    """Generate ``spec`` into ``path`` (reusing it if a complete dataset with the same spec is there).
+
+    Holds a lock beside ``path`` while it works, so concurrent runs on one folder take turns
+    (the second one then reuses the first one's dataset). A folder that is not one of our
+    datasets is never written into or replaced.
+    """
     path = Path(path)
-    existing = read_complete_marker(path)
-    if existing is not None:
-        if existing.get("spec") == spec.to_dict():
-            log.info("reusing dataset %s", path)
-            return TrajectoryDataset(path)
-        raise DataError(
-            f"dataset folder {str(path)!r} holds a different dataset (spec {existing.get('spec')}); "
-            f"delete it or choose another `data.dir`."
-        )
+    check_replaceable(path, DATASET_KIND, "data.dir")
+    with folder_lock(path, "dataset generation"):
+        existing = read_complete_marker(path)
+        if existing is not None and owner_kind(path) == DATASET_KIND:
+            if existing.get("spec") == spec.to_dict():
+                log.info("reusing dataset %s", path)
+                return TrajectoryDataset(path)
+            raise DataError(
+                f"dataset folder {str(path)!r} holds a different dataset (spec {existing.get('spec')}); "
+                f"delete it or choose another `data.dir`."
+            )
+        _generate_into(spec, path, progress)
+    return TrajectoryDataset(path)
+
+
+def _generate_into(spec: DatasetSpec, path: Path, progress: bool) -> None:
     env_cls = ENVS.get(spec.env)
     env = env_cls(render_size=spec.render_size, **spec.env_options)
     rows = spec.n_episodes * (spec.steps + 1)
     seeds = np.random.SeedSequence(spec.seed).generate_state(spec.n_episodes)  # one seed per episode
     moved = 0
-    with staged_directory(path) as tmp:
+    with staged_directory(path, DATASET_KIND, "data.dir") as tmp:
         storage = LazyMemmapStorage(rows, scratch_dir=tmp)
         for ep in tqdm(range(spec.n_episodes), desc=f"collect {spec.env}", disable=not progress, unit="ep"):
             env.set_seed(int(seeds[ep]))
@@ -96,12 +113,14 @@ def generate_dataset(spec: DatasetSpec, path: Path, progress: bool = True) -> "T
             storage.set(torch.arange(start, start + spec.steps + 1), data)
             moved += int(_object_moved(env_cls, data["state"]))
         storage.dumps(tmp)
+        del storage  # close the memmaps before hashing them
+        files = [p.name for p in tmp.iterdir() if p.name not in (COMPLETE_MARKER, OWNER_MARKER)]
         write_json_atomic(
             tmp / COMPLETE_MARKER,
-            {"spec": spec.to_dict(), "rows": rows, "episodes_moving_object": moved},
+            {"spec": spec.to_dict(), "rows": rows, "episodes_moving_object": moved,
+             "digest": content_digest(tmp, files), "format": FORMAT_VERSION},
         )
     log.info("dataset %s: %d episodes, %d frames; object moved in %d", path, spec.n_episodes, rows, moved)
-    return TrajectoryDataset(path)
 
 
 def _object_moved(env_cls, states: torch.Tensor) -> bool:
@@ -113,6 +132,10 @@ def _object_moved(env_cls, states: torch.Tensor) -> bool:
 class TrajectoryDataset:
     """Read-only view of a complete dataset folder (memory-mapped, nothing loaded eagerly).
 
+    Opening checks the folder before reading a byte of data: it must carry our ownership
+    marker and ``COMPLETE.json``, and every storage file must have the size and content
+    digest recorded there. Files are mapped copy-on-write, so nothing here can write to them.
+
     Examples:
         >>> ds = TrajectoryDataset("data/pusht-quick")  # doctest: +SKIP
         >>> ds.episode_starts[:2], ds.pixels.shape  # doctest: +SKIP
@@ -121,6 +144,7 @@ class TrajectoryDataset:
     def __init__(self, path: str | Path):
         self.path = Path(path)
         meta = read_complete_marker(self.path)
+        regenerate = (f"Delete the folder and generate it again (stage `generate`), or point `data.dir` elsewhere.")
         if meta is None:
             hint = (
                 "it was never generated or its generation was interrupted"
@@ -131,17 +155,15 @@ class TrajectoryDataset:
                 f"no complete dataset at {str(self.path)!r} ({hint}). Generate it with "
                 f"`python recipes/dinowm_pusht.py` (stage `generate`) or point `data.dir` elsewhere."
             )
+        if owner_kind(self.path) != DATASET_KIND or meta.get("format") != FORMAT_VERSION:
+            raise DataError(
+                f"{str(self.path)!r} is not a dataset of this dinowm-rl version (no ownership marker, content "
+                f"digest or format {FORMAT_VERSION}). {regenerate}"
+            )
+        verify_digest(self.path, meta["digest"], "dataset")
         self.meta = meta
         self.spec = DatasetSpec(**meta["spec"])
-        storage = LazyMemmapStorage(meta["rows"])
-        try:
-            storage.loads(self.path)
-            self.data = storage[: meta["rows"]]
-        except Exception as err:
-            raise DataError(
-                f"dataset at {str(self.path)!r} is corrupt ({type(err).__name__}: {err}); delete the folder "
-                f"and generate it again."
-            ) from None
+        self.data = _open_storage_read_only(self.path, meta["rows"])
         steps = self.spec.steps
         self.episode_len = steps + 1  # frames per episode
         self.n_episodes = self.spec.n_episodes
@@ -164,10 +186,32 @@ class TrajectoryDataset:
         return self.data["state"]
 
     def fingerprint(self) -> str:
-        import hashlib
-        import json
-
-        return hashlib.sha256(json.dumps(self.meta["spec"], sort_keys=True).encode()).hexdigest()[:12]
+        """Identifies this dataset's content (spec and file digests): latents record it."""
+        return digest_id({"spec": self.meta["spec"], "files": self.meta["digest"]})
 
     def __len__(self) -> int:
         return self.meta["rows"]
+
+
+def _open_storage_read_only(path: Path, rows: int) -> TensorDict:
+    """Map the leaves of a TorchRL ``LazyMemmapStorage`` dump copy-on-write (``meta.json`` layout).
+
+    TorchRL's own ``loads`` opens the files for writing and silently re-extends short ones with
+    zeros; sizes were verified before this point, and a private mapping never writes back.
+    """
+    try:
+        layout = json.loads((path / "meta.json").read_text())
+        leaves = {k: v for k, v in layout.items() if isinstance(v, dict) and "dtype" in v}
+        data = {}
+        for key, leaf in leaves.items():
+            dtype = getattr(torch, leaf["dtype"].removeprefix("torch."))
+            shape = torch.Size(leaf["shape"])
+            if shape[0] != rows:
+                raise ValueError(f"{key} has {shape[0]} rows, COMPLETE.json says {rows}")
+            flat = torch.from_file(str(path / f"{key}.memmap"), shared=False, size=shape.numel(), dtype=dtype)
+            data[key] = flat.view(shape)
+        return TensorDict(data, batch_size=[rows])
+    except Exception as err:
+        raise DataError(
+            f"dataset at {str(path)!r} is corrupt ({type(err).__name__}: {err}); delete the folder and generate it again."
+        ) from None

@@ -14,36 +14,50 @@ import torch
 from tensordict import MemoryMappedTensor
 from tqdm.auto import tqdm
 
-from dinowm_rl.data.atomic import COMPLETE_MARKER, read_complete_marker, staged_directory, write_json_atomic
+from dinowm_rl.data.atomic import (COMPLETE_MARKER, content_digest, folder_lock, owner_kind, read_complete_marker,
+                                   staged_directory, verify_digest, write_json_atomic)
 from dinowm_rl.data.dataset import TrajectoryDataset
 from dinowm_rl.encoders.base import FrozenEncoder
-from dinowm_rl.errors import DataError
+from dinowm_rl.errors import DataError, StaleLatentsError
 
 log = logging.getLogger(__name__)
 LATENTS_FILE = "latents.memmap"
+LATENTS_KIND = "latents"
 
 
 class LatentCache:
-    """Memory-mapped encoder latents aligned row-for-row with a :class:`TrajectoryDataset`."""
+    """Memory-mapped encoder latents aligned row-for-row with a :class:`TrajectoryDataset`.
 
-    def __init__(self, path: Path):
+    Opening checks the cache against its dataset (content fingerprint and row count) and its
+    file against the recorded size and digest; the file is mapped copy-on-write (read-only).
+    """
+
+    def __init__(self, path: Path, dataset: TrajectoryDataset):
         self.path = Path(path)
         meta = read_complete_marker(self.path)
-        if meta is None:
+        rebuild = f"delete {str(self.path)!r} and run the `encode` stage to rebuild it."
+        if meta is None or owner_kind(self.path) != LATENTS_KIND or "digest" not in meta:
             raise DataError(
-                f"latent cache {str(self.path)!r} is missing or incomplete (interrupted encoding?); "
-                f"delete that folder and the next run re-encodes the dataset."
+                f"latent cache {str(self.path)!r} is missing, incomplete (interrupted encoding?) or from an older "
+                f"version; run the `encode` stage (it rebuilds the cache), or {rebuild}"
             )
-        self.meta = meta
+        if meta.get("dataset") != dataset.fingerprint() or meta["shape"][0] != len(dataset):
+            raise StaleLatentsError(
+                f"latent cache {str(self.path)!r} was encoded from another dataset (fingerprint {meta.get('dataset')}, "
+                f"{meta['shape'][0]} rows) than {str(dataset.path)!r} (fingerprint {dataset.fingerprint()}, "
+                f"{len(dataset)} rows); run the `encode` stage to rebuild it, or {rebuild}"
+            )
         shape = torch.Size(meta["shape"])
         file = self.path / LATENTS_FILE
         expected = shape.numel() * 2
         if not file.is_file() or file.stat().st_size != expected:
             raise DataError(
                 f"latent cache file {str(file)!r} is missing or has the wrong size "
-                f"(expected {expected} bytes for {tuple(shape)} float16); delete {str(self.path)!r} to rebuild it."
+                f"(expected {expected} bytes for {tuple(shape)} float16); {rebuild}"
             )
-        self.latents = MemoryMappedTensor.from_filename(file, dtype=torch.float16, shape=shape)
+        verify_digest(self.path, meta["digest"], "latent cache")
+        self.meta = meta
+        self.latents = torch.from_file(str(file), shared=False, size=shape.numel(), dtype=torch.float16).view(shape)
 
     def __getitem__(self, rows: torch.Tensor) -> torch.Tensor:
         """Latents of ``rows`` (any shape) as float32 ``(*rows.shape, P, E)``."""
@@ -78,18 +92,36 @@ def cache_path(dataset: TrajectoryDataset, encoder: FrozenEncoder) -> Path:
     return dataset.path / "latents" / encoder.info.cache_key()
 
 
+def open_latent_cache(dataset: TrajectoryDataset, encoder: FrozenEncoder) -> LatentCache:
+    """The complete cache of ``dataset`` under ``encoder`` (checked; see :class:`LatentCache`)."""
+    return LatentCache(cache_path(dataset, encoder), dataset)
+
+
 @torch.no_grad()
 def build_latent_cache(
     dataset: TrajectoryDataset, encoder: FrozenEncoder, batch_size: int = 64, progress: bool = True
 ) -> LatentCache:
-    """Encode every frame of ``dataset`` with ``encoder`` unless a complete cache already exists."""
+    """Encode every frame of ``dataset`` with ``encoder`` unless a valid cache already exists.
+
+    A cache that does not match its dataset is rebuilt; encoding holds a lock beside the cache.
+    """
     path = cache_path(dataset, encoder)
-    if read_complete_marker(path) is not None:
-        log.info("reusing latent cache %s", path)
-        return LatentCache(path)
+    with folder_lock(path, "latent encoding"):
+        if read_complete_marker(path) is not None and owner_kind(path) == LATENTS_KIND:
+            try:
+                cache = LatentCache(path, dataset)
+                log.info("reusing latent cache %s", path)
+                return cache
+            except DataError as err:
+                log.warning("rebuilding the latent cache: %s", err)
+        _encode_into(path, dataset, encoder, batch_size, progress)
+    return LatentCache(path, dataset)
+
+
+def _encode_into(path: Path, dataset: TrajectoryDataset, encoder: FrozenEncoder, batch_size: int, progress: bool):
     n = len(dataset)
     shape = (n, encoder.num_patches, encoder.emb_dim)
-    with staged_directory(path) as tmp:
+    with staged_directory(path, LATENTS_KIND, "data.dir") as tmp:
         out = MemoryMappedTensor.empty(shape, dtype=torch.float16, filename=tmp / LATENTS_FILE)
         for i in tqdm(range(0, n, batch_size), desc=f"encode {encoder.info.name}", disable=not progress, unit="batch"):
             frames = dataset.pixels[i : i + batch_size]
@@ -99,6 +131,6 @@ def build_latent_cache(
         write_json_atomic(
             tmp / COMPLETE_MARKER,
             {"shape": list(shape), "encoder": info.name, "weights_id": info.weights_id,
-             "resolution": info.resolution, "dataset": dataset.fingerprint()},
+             "resolution": info.resolution, "dataset": dataset.fingerprint(),
+             "digest": content_digest(tmp, [LATENTS_FILE])},
         )
-    return LatentCache(path)
