@@ -1,99 +1,300 @@
-"""Config checks: a wrong type or range fails before any work starts, naming the key."""
+"""One source of truth for the run config: typed dataclasses, each field declared once with its check.
+
+Hydra composes ``recipes/conf`` (groups, presets, command line); :func:`validate_config` then
+turns the composed tree into a :class:`RunConfig` before any work starts. Every field is
+declared once below, with its type, default, range and a comment; a wrong type or range, an
+unknown key (``+train.epoch=5``) or an unknown registry name fails naming the key, the value
+and the fix. Group options that belong to one entry only (e.g. PushT's ``action_max``, CEM's
+``top_k``) are declared by that entry (its config dataclass or constructor) and checked the
+same way by :func:`check_entry_options`.
+
+Validation runs after composition rather than inside Hydra's merge, so that every error is our
+own one-line message with exit code 2 (Hydra's merge errors exit 1 with its own wording).
+"""
 from __future__ import annotations
+
+import dataclasses
+import inspect
+import typing
+from dataclasses import dataclass, field
+from typing import Any
 
 import torch
 
 from dinowm_rl.errors import ConfigError
 
-# key -> (expected types, predicate, what is allowed)
-_POS_INT = ((int,), lambda v: v > 0, "a positive integer")
-_NONNEG_INT = ((int,), lambda v: v >= 0, "a non-negative integer")
-_POS_FLOAT = ((int, float), lambda v: v > 0, "a positive number")
-_NONNEG_FLOAT = ((int, float), lambda v: v >= 0, "a non-negative number")
-_FRACTION = ((int, float), lambda v: 0 < v < 1, "a number strictly between 0 and 1")
-_BOOL = ((bool,), lambda v: True, "true or false")
-
-SCHEMA = {
-    "seed": _NONNEG_INT,
-    "env.render_size": _POS_INT,
-    "env.frameskip": _POS_INT,
-    "env.alpha": _NONNEG_FLOAT,
-    "env.goal_offset": _POS_INT,
-    "encoder.resolution": _POS_INT,
-    "encoder.batch_size": _POS_INT,
-    "encoder.cache": _BOOL,
-    "data.n_episodes": ((int,), lambda v: v >= 2, "an integer >= 2 (train and validation need one each)"),
-    "data.steps": _POS_INT,
-    "data.val_fraction": _FRACTION,
-    "model.history": _POS_INT,
-    "model.depth": _POS_INT,
-    "model.heads": _POS_INT,
-    "model.dim_head": _POS_INT,
-    "model.mlp_dim": _POS_INT,
-    "model.dropout": ((int, float), lambda v: 0 <= v < 1, "a number in [0, 1)"),
-    "model.action_emb_dim": _POS_INT,
-    "model.proprio_emb_dim": _POS_INT,
-    "train.epochs": _NONNEG_INT,
-    "train.batch_size": _POS_INT,
-    "train.lr_predictor": _POS_FLOAT,
-    "train.lr_embeddings": _POS_FLOAT,
-    "train.weight_decay": _NONNEG_FLOAT,
-    "train.grad_clip": _NONNEG_FLOAT,
-    "train.max_steps_per_epoch": _NONNEG_INT,
-    "train.val_max_batches": _NONNEG_INT,
-    "train.checkpoint_every": _NONNEG_INT,
-    "train.resume": _BOOL,
-    "eval.n_episodes": _POS_INT,
-    "eval.budget": _POS_INT,
-    "eval.actions_per_plan": _POS_INT,
-    "eval.parallel": _POS_INT,
-    "eval.video_episodes": _NONNEG_INT,
-    "eval.random_baseline": _BOOL,
-    "planner.precision": ((str,), lambda v: v in ("fp32", "bf16"), "'fp32' or 'bf16'"),
-    "progress": _BOOL,
-}
+STAGES = ("generate", "encode", "train", "evaluate")
 
 
-def lookup(cfg, dotted: str):
-    node = cfg
-    for part in dotted.split("."):
-        if part not in node:
-            raise ConfigError(f"config key {dotted!r} is missing; add it to the config or pass `{dotted}=...`.")
-        node = node[part]
-    return node
+# -- field checks -------------------------------------------------------------------------------
+def _check(predicate, allowed: str) -> dict:
+    return {"check": predicate, "allowed": allowed}
 
 
-def validate_config(cfg) -> None:
-    """Check every key of :data:`SCHEMA`, plus the cross-field constraints."""
-    for key, (types, ok, allowed) in SCHEMA.items():
-        value = lookup(cfg, key)
-        if isinstance(value, bool) and bool not in types:
-            ok_type = False
-        else:
-            ok_type = isinstance(value, types)
-        if not ok_type or not ok(value):
-            raise ConfigError(f"config key {key!r} must be {allowed}, got {value!r} ({type(value).__name__}).")
-    if cfg.encoder.resolution % 14:
-        raise ConfigError(f"config key 'encoder.resolution' must be a multiple of 14 (patch size), got {cfg.encoder.resolution}.")
-    if cfg.eval.budget % cfg.env.frameskip:
+POSITIVE = _check(lambda v: v > 0, "> 0")
+NON_NEGATIVE = _check(lambda v: v >= 0, ">= 0")
+FRACTION = _check(lambda v: 0 < v < 1, "strictly between 0 and 1")
+
+
+def one_of(*choices) -> dict:
+    return _check(lambda v: v in choices, "one of " + ", ".join(map(str, choices)))
+
+
+def _type_ok(value, annotation) -> bool:
+    origin = typing.get_origin(annotation)
+    if annotation is Any:
+        return True
+    if origin is typing.Union or str(origin) == "<class 'types.UnionType'>":
+        return any(_type_ok(value, a) for a in typing.get_args(annotation))
+    if annotation is type(None):
+        return value is None
+    if annotation is bool:
+        return isinstance(value, bool)
+    if annotation is int:
+        return isinstance(value, int) and not isinstance(value, bool)
+    if annotation is float:
+        return isinstance(value, (int, float)) and not isinstance(value, bool)
+    if origin in (list, tuple) or annotation in (list, tuple):
+        return isinstance(value, (list, tuple))
+    if origin is dict or annotation is dict:
+        return isinstance(value, dict)
+    return isinstance(value, annotation) if isinstance(annotation, type) else True
+
+
+_TYPE_WORDS = {int: "an integer", float: "a number", bool: "true or false", str: "a string"}
+
+
+class Checked:
+    """Mixin: ``__post_init__`` checks every field's type and its ``metadata["check"]``.
+
+    Subclasses set ``_prefix`` (e.g. ``"train"``) so that errors name the full key.
+    """
+
+    _prefix = ""
+
+    def __post_init__(self):
+        hints = typing.get_type_hints(type(self))
+        for f in dataclasses.fields(self):
+            value, key = getattr(self, f.name), f"{self._prefix}.{f.name}".lstrip(".")
+            annotation = hints[f.name]
+            if not _type_ok(value, annotation):
+                expected = _TYPE_WORDS.get(annotation, str(annotation).replace("typing.", ""))
+                raise ConfigError(f"config key {key!r} must be {expected}, got {value!r} ({type(value).__name__}).")
+            check = f.metadata.get("check")
+            if check is not None and value is not None and not check(value):
+                raise ConfigError(f"config key {key!r} must be {f.metadata['allowed']}, got {value!r}.")
+        self.check()
+
+    def check(self) -> None:
+        """Cross-field constraints of this section (override)."""
+
+
+def build_section(cls, node: dict | None, prefix: str):
+    """``cls(**node)``, turning unknown keys into a :class:`ConfigError` that lists the known ones."""
+    node = dict(node or {})
+    known = [f.name for f in dataclasses.fields(cls)]
+    unknown = sorted(set(node) - set(known))
+    if unknown:
         raise ConfigError(
-            f"config key 'eval.budget' ({cfg.eval.budget} env steps) must be a multiple of env.frameskip={cfg.env.frameskip}."
+            f"unknown config key {prefix + '.' + unknown[0]!r}; known keys of `{prefix}`: {', '.join(known)}. "
+            f"Fix the spelling (a `+key=value` override adds keys that nothing reads)."
         )
-    if cfg.eval.actions_per_plan > cfg.planner.horizon:
+    section = cls(**node)
+    return section
+
+
+# -- sections -----------------------------------------------------------------------------------
+@dataclass
+class DataConfig(Checked):
+    _prefix = "data"
+    dir: str = "data"  # dataset folder (TorchRL memmap storage + latents/); reused when its spec matches
+    n_episodes: int = field(default=200, metadata=_check(lambda v: v >= 2, ">= 2 (train and validation need one each)"))
+    steps: int = field(default=100, metadata=POSITIVE)  # actions per trajectory (frames = steps + 1)
+    val_fraction: float = field(default=0.1, metadata=FRACTION)  # held-out trajectories (validation, eval goals)
+
+
+@dataclass
+class TrainConfig(Checked):
+    _prefix = "train"
+    epochs: int = field(default=100, metadata=NON_NEGATIVE)  # passes over every training window
+    batch_size: int = field(default=32, metadata=POSITIVE)  # windows per step
+    lr_predictor: float = field(default=5e-5, metadata=POSITIVE)  # AdamW lr of the predictor
+    lr_embeddings: float = field(default=5e-4, metadata=POSITIVE)  # AdamW lr of the action/proprio encoders
+    weight_decay: float = field(default=0.01, metadata=NON_NEGATIVE)
+    grad_clip: float = field(default=1.0, metadata=NON_NEGATIVE)  # max grad norm; 0 disables
+    max_steps_per_epoch: int = field(default=0, metadata=NON_NEGATIVE)  # 0 = every window once per epoch
+    val_max_batches: int = field(default=0, metadata=NON_NEGATIVE)  # 0 = the whole validation split
+    checkpoint_every: int = field(default=500, metadata=NON_NEGATIVE)  # steps between mid-epoch checkpoints
+    resume: bool = False  # continue from ${out_dir}/checkpoints/last.pt
+
+
+@dataclass
+class EvalConfig(Checked):
+    _prefix = "eval"
+    seed: int = field(default=1000, metadata=NON_NEGATIVE)  # episodes, planner samples, random baseline
+    n_episodes: int = field(default=50, metadata=POSITIVE)  # start/goal pairs
+    budget: int = field(default=50, metadata=POSITIVE)  # env steps per episode; fixed, no early stop
+    actions_per_plan: int = field(default=1, metadata=POSITIVE)  # tokens executed per plan before replanning
+    parallel: int = field(default=10, metadata=POSITIVE)  # episodes planned together in one batch
+    video_episodes: int = field(default=4, metadata=NON_NEGATIVE)  # episodes shown in planning.gif
+    random_baseline: bool = True  # also run random action tokens on the same episodes
+    precision: str = field(default="fp32", metadata=one_of("fp32", "bf16"))  # world-model arithmetic while planning
+    checkpoint: str | None = None  # world model to plan with when `train` is not a stage
+
+
+@dataclass
+class EnvConfig(Checked):
+    """Fields every env has; the rest of the `env` group are the chosen env's constructor options."""
+
+    _prefix = "env"
+    name: str = "pusht"  # registry name (dinowm_rl.envs.ENVS)
+    render_size: int = field(default=224, metadata=POSITIVE)  # rendered frame side in px
+    frameskip: int = field(default=5, metadata=POSITIVE)  # raw actions per action token
+    alpha: float = field(default=1.0, metadata=NON_NEGATIVE)  # proprio weight in the planning cost
+    goal_offset: int = field(default=25, metadata=POSITIVE)  # env steps from start to goal (replay goals)
+    goal_source: str = field(default="replay", metadata=one_of("replay", "random"))  # how evaluation goals are drawn
+
+
+@dataclass
+class EncoderConfig(Checked):
+    """Fields every encoder has; the rest of the `encoder` group go to the chosen encoder's factory."""
+
+    _prefix = "encoder"
+    name: str = "dinov2_vits14"  # registry name (dinowm_rl.encoders.ENCODERS)
+    resolution: int = field(default=196, metadata=POSITIVE)  # encoder input px
+    weights: str = "hub"  # hub | /path/to/file.pth|.safetensors | random (untrained)
+    mean: list = field(default_factory=lambda: [0.5, 0.5, 0.5])  # pixel normalisation
+    std: list = field(default_factory=lambda: [0.5, 0.5, 0.5])
+    batch_size: int = field(default=64, metadata=POSITIVE)  # frames per forward when building the cache
+    cache: bool = True  # encode every frame once to disk (false: on the fly)
+
+
+@dataclass
+class ModelConfig(Checked):
+    """The DINO-WM predictor's sizes (the `model` group, `model=dinowm`)."""
+
+    _prefix = "model"
+    name: str = "dinowm"  # registry name
+    history: int = field(default=3, metadata=POSITIVE)  # H, frames of context
+    depth: int = field(default=6, metadata=POSITIVE)  # predictor transformer blocks
+    heads: int = field(default=16, metadata=POSITIVE)
+    dim_head: int = field(default=64, metadata=POSITIVE)
+    mlp_dim: int = field(default=2048, metadata=POSITIVE)
+    dropout: float = field(default=0.1, metadata=_check(lambda v: 0 <= v < 1, "in [0, 1)"))
+    action_emb_dim: int = field(default=10, metadata=POSITIVE)
+    proprio_emb_dim: int = field(default=10, metadata=POSITIVE)
+
+
+@dataclass
+class PresetConfig(Checked):
+    _prefix = "preset"
+    name: str = "custom"  # quick | paper; goes into results.json
+    note: str = ""  # what the preset shrinks; repeated in results.json
+
+
+@dataclass
+class RunConfig(Checked):
+    """The whole run, validated. Group options beyond the common fields live in ``*_options``."""
+
+    seed: int = field(default=0, metadata=NON_NEGATIVE)  # data, split, init, batch order
+    device: str = "auto"  # auto | cpu | cuda | cuda:N
+    progress: bool = True  # progress bars on long work
+    out_dir: str = "runs"  # results.json, checkpoints/, video, plots
+    stages: list = field(default_factory=lambda: list(STAGES))  # subset of generate, encode, train, evaluate
+    data: DataConfig = field(default_factory=DataConfig)
+    train: TrainConfig = field(default_factory=TrainConfig)
+    eval: EvalConfig = field(default_factory=EvalConfig)
+    env: EnvConfig = field(default_factory=EnvConfig)
+    encoder: EncoderConfig = field(default_factory=EncoderConfig)
+    model: ModelConfig = field(default_factory=ModelConfig)
+    preset: PresetConfig = field(default_factory=PresetConfig)
+    planner: dict = field(default_factory=dict)  # name + the planner entry's own options
+    env_options: dict = field(default_factory=dict)  # the env entry's constructor options
+    encoder_options: dict = field(default_factory=dict)  # the encoder entry's extra options
+
+    def check(self) -> None:
+        bad = [s for s in self.stages if s not in STAGES]
+        if bad or not self.stages:
+            raise ConfigError(f"config key 'stages' must be a non-empty subset of {list(STAGES)}, got {self.stages}.")
+        if "name" not in self.planner:
+            raise ConfigError("config key 'planner.name' is missing; choose a planner with `planner=cem`.")
+        if self.eval.budget % self.env.frameskip:
+            raise ConfigError(
+                f"config key 'eval.budget' ({self.eval.budget} env steps) must be a multiple of "
+                f"env.frameskip={self.env.frameskip}."
+            )
+        horizon = self.planner.get("horizon")
+        if isinstance(horizon, int) and self.eval.actions_per_plan > horizon:
+            raise ConfigError(
+                f"config key 'eval.actions_per_plan'={self.eval.actions_per_plan} exceeds planner.horizon={horizon}."
+            )
+        if self.env.goal_source == "replay" and self.env.goal_offset > self.data.steps:
+            raise ConfigError(f"config key 'env.goal_offset'={self.env.goal_offset} exceeds data.steps={self.data.steps}.")
+        if self.model.history * self.env.frameskip >= self.data.steps + 1:
+            raise ConfigError(
+                f"config key 'data.steps'={self.data.steps} is too short for model.history={self.model.history} x "
+                f"env.frameskip={self.env.frameskip}; raise data.steps."
+            )
+
+
+# -- composition --------------------------------------------------------------------------------
+_SECTIONS = {"data": DataConfig, "train": TrainConfig, "eval": EvalConfig, "model": ModelConfig, "preset": PresetConfig}
+_GROUPS_WITH_OPTIONS = {"env": EnvConfig, "encoder": EncoderConfig}
+_IGNORED_ROOT_KEYS = {"hydra"}
+
+
+def _plain(cfg) -> dict:
+    try:
+        from omegaconf import OmegaConf
+
+        if OmegaConf.is_config(cfg):
+            return OmegaConf.to_container(cfg, resolve=True)
+    except ImportError:  # pragma: no cover
+        pass
+    return dict(cfg)
+
+
+def validate_config(cfg) -> RunConfig:
+    """The composed config as a checked :class:`RunConfig` (raises :class:`ConfigError`)."""
+    from omegaconf.errors import OmegaConfBaseException
+
+    try:
+        tree = _plain(cfg)
+    except OmegaConfBaseException as err:
+        raise ConfigError(f"config cannot be resolved: {err}".splitlines()[0]) from None
+    root_fields = {f.name for f in dataclasses.fields(RunConfig)} - {"env_options", "encoder_options"}
+    unknown = sorted(set(tree) - root_fields - _IGNORED_ROOT_KEYS)
+    if unknown:
         raise ConfigError(
-            f"config key 'eval.actions_per_plan'={cfg.eval.actions_per_plan} exceeds planner.horizon={cfg.planner.horizon}."
+            f"unknown config key {unknown[0]!r}; known top-level keys: {', '.join(sorted(root_fields))}. "
+            f"Fix the spelling (a `+key=value` override adds keys that nothing reads)."
         )
-    if cfg.eval.actions_per_plan > 1 and cfg.planner.name == "cem":
+    kwargs: dict[str, Any] = {k: tree[k] for k in ("seed", "device", "progress", "out_dir", "stages") if k in tree}
+    for name, cls in _SECTIONS.items():
+        kwargs[name] = build_section(cls, tree.get(name), name)
+    for name, cls in _GROUPS_WITH_OPTIONS.items():
+        node = dict(tree.get(name) or {})
+        common = {f.name for f in dataclasses.fields(cls)}
+        kwargs[name] = cls(**{k: v for k, v in node.items() if k in common})
+        kwargs[f"{name}_options"] = {k: v for k, v in node.items() if k not in common}
+    kwargs["planner"] = dict(tree.get("planner") or {})
+    return RunConfig(**kwargs)
+
+
+def check_entry_options(group: str, entry, options: dict, skip: tuple[str, ...] = ()) -> None:
+    """Unknown ``options`` of a registry ``entry`` (a callable) fail naming ``group.<key>``."""
+    if not options:
+        return
+    try:
+        params = inspect.signature(entry).parameters
+    except (TypeError, ValueError):  # pragma: no cover - builtins
+        return
+    # **kwargs of an entry (e.g. an env's, forwarded to EnvBase) are not config options
+    known = [n for n, p in params.items() if p.kind is not p.VAR_POSITIONAL and n not in skip]
+    unknown = sorted(set(options) - set(known))
+    if unknown:
         raise ConfigError(
-            "config key 'eval.actions_per_plan' > 1 needs the whole plan: torchrl's CEMPlanner (planner=cem) returns "
-            "only the first action; use planner=cem_plan (the same CEM, keeping its plan)."
-        )
-    if cfg.env.goal_offset > cfg.data.steps:
-        raise ConfigError(f"config key 'env.goal_offset'={cfg.env.goal_offset} exceeds data.steps={cfg.data.steps}.")
-    if cfg.model.history * cfg.env.frameskip >= cfg.data.steps + 1:
-        raise ConfigError(
-            f"config key 'data.steps'={cfg.data.steps} is too short for model.history={cfg.model.history} x "
-            f"env.frameskip={cfg.env.frameskip}; raise data.steps."
+            f"unknown config key '{group}.{unknown[0]}'; this {group} accepts: {', '.join(known) or '(nothing)'}."
         )
 
 

@@ -1,123 +1,269 @@
 """The stages a recipe composes: data -> latents -> trained world model -> planning env.
 
-Each function takes the resolved config (an OmegaConf node or anything with attribute access)
-and returns plain library objects; recipes stay short and read top to bottom.
+Each function takes the validated :class:`~dinowm_rl.config.RunConfig` and returns plain
+library objects; recipes stay short and read top to bottom. :func:`preflight` runs every check
+that needs no data before any stage starts, so a typo in a planner option fails in a second,
+not after 100 epochs.
 """
 from __future__ import annotations
 
+import dataclasses
 import logging
+import os
 from dataclasses import dataclass
 from pathlib import Path
 
 import torch
 
-from dinowm_rl.data import (DatasetSpec, FrameskipWindows, LatentCache, Normalizer, TrajectoryDataset,
-                            build_latent_cache, generate_dataset, split_episodes)
-from dinowm_rl.encoders import FrozenEncoder, make_encoder
+from dinowm_rl.config import RunConfig, check_entry_options
+from dinowm_rl.data import (DatasetSpec, FrameskipWindows, Normalizer, TrajectoryDataset, build_latent_cache,
+                            generate_dataset, split_episodes)
+from dinowm_rl.data.atomic import check_replaceable, mark_owned
+from dinowm_rl.data.dataset import DATASET_KIND
+from dinowm_rl.data.latent_cache import EncodedOnTheFly, open_latent_cache
+from dinowm_rl.encoders import ENCODERS, FrozenEncoder, make_encoder
 from dinowm_rl.envs import ENVS, make_env
-from dinowm_rl.errors import CheckpointError
+from dinowm_rl.errors import CheckpointError, ConfigError, DataError
 from dinowm_rl.models import DinoWorldModel, WorldModelConfig
+from dinowm_rl.planners.registry import PLANNERS, planner_config
 from dinowm_rl.train import TrainConfig, Trainer, WindowBatcher, export_safetensors, load_checkpoint
 from dinowm_rl.train.checkpoint import LAST
 
 log = logging.getLogger(__name__)
+RUN_KIND = "run"
+#: what Hydra writes into ``out_dir`` before our code runs (not foreign files)
+HYDRA_FILES = ("hydra", "dinowm_pusht.log", "dinowm.log")
+#: outputs of the evaluate stage; a run that may replace them first marks the old ones stale
+EVAL_OUTPUTS = ("results.json", "planning.gif")
+TRAIN_OUTPUTS = ("losses.png",)
 
 
-def _plain(node):
+# -- checks before any work ---------------------------------------------------------------------
+def preflight(cfg: RunConfig) -> None:
+    """Every check that needs no data: names, options, folders, checkpoints. Raises user errors."""
+    env_cls = ENVS.get(cfg.env.name)
+    check_entry_options("env", env_cls.__init__, cfg.env_options, skip=("self", "render_size", "seed"))
+    ENCODERS.get(cfg.encoder.name)
+    entry = PLANNERS.get(cfg.planner["name"])
+    planner_config(cfg.planner["name"], planner_options(cfg))
+    if cfg.eval.actions_per_plan > 1 and not entry.returns_plan:
+        raise ConfigError(
+            f"config key 'eval.actions_per_plan'={cfg.eval.actions_per_plan} needs a planner that returns its whole "
+            f"plan; planner={cfg.planner['name']} returns only the first action (torchrl's CEMPlanner). Use "
+            f"planner=cem_plan (the same CEM, keeping its plan)."
+        )
+    _prepare_out_dir(Path(cfg.out_dir))
+    data_dir = Path(cfg.data.dir)
+    check_replaceable(data_dir, DATASET_KIND, "data.dir")
+    _creatable(data_dir.parent, "data.dir")
+    stages = set(cfg.stages)
+    last = Path(cfg.out_dir) / "checkpoints" / LAST
+    if "train" in stages and last.exists():
+        if not cfg.train.resume:
+            raise ConfigError(
+                f"out_dir={cfg.out_dir!r} already holds a trained checkpoint ({last}); pass train.resume=true to "
+                f"continue it, choose another out_dir, or drop `train` from the stages to plan with it."
+            )
+        check_checkpoint_matches(last, cfg, for_resume=True)
+    if "train" not in stages and "evaluate" in stages:
+        check_checkpoint_matches(checkpoint_path(cfg), cfg, for_resume=False)
+
+
+def planner_options(cfg: RunConfig) -> dict:
+    """The planner group without its name: the chosen planner entry's own options."""
+    return {k: v for k, v in cfg.planner.items() if k != "name"}
+
+
+def _creatable(folder: Path, key: str) -> None:
     try:
-        from omegaconf import OmegaConf
-
-        return OmegaConf.to_container(node, resolve=True) if OmegaConf.is_config(node) else node
-    except ImportError:  # pragma: no cover
-        return node
+        folder.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        raise ConfigError(f"config key {key!r}: cannot create {str(folder)!r} ({err.strerror}); choose a writable path.") from None
 
 
-def dataset_spec(cfg) -> DatasetSpec:
+def _prepare_out_dir(out: Path) -> None:
+    """``out_dir`` must be new, empty (but for Hydra's files) or one of our run folders."""
+    check_replaceable(out, RUN_KIND, "out_dir", ignore=HYDRA_FILES)
+    _creatable(out, "out_dir")
+    mark_owned(out, RUN_KIND)
+
+
+#: config keys a trained model depends on: a checkpoint must agree on all of them
+MODEL_KEYS = ("model", "env.name", "env.frameskip", "env_options", "encoder.name", "encoder.weights",
+              "encoder.resolution", "encoder.mean", "encoder.std")
+#: resuming also continues the same data and batch order
+RESUME_KEYS = MODEL_KEYS + ("seed", "data.n_episodes", "data.steps", "data.val_fraction", "env.render_size",
+                            "train.batch_size", "train.max_steps_per_epoch")
+
+
+def _lookup(tree: dict, dotted: str):
+    node = tree
+    for part in dotted.split("."):
+        if not isinstance(node, dict) or part not in node:
+            return "<absent>"
+        node = node[part]
+    return node
+
+
+def _flatten(prefix: str, value) -> dict:
+    if isinstance(value, dict):
+        out = {}
+        for k, v in value.items():
+            out.update(_flatten(f"{prefix}.{k}", v))
+        return out
+    return {prefix: value}
+
+
+def check_checkpoint_matches(path: Path, cfg: RunConfig, for_resume: bool) -> dict:
+    """Load ``path`` and refuse it if it was trained with other model-relevant settings."""
+    payload = load_checkpoint(path)
+    saved, now = payload["config"], dataclasses.asdict(cfg)
+    differ = []
+    for key in RESUME_KEYS if for_resume else MODEL_KEYS:
+        a, b = _flatten(key, _lookup(saved, key)), _flatten(key, _lookup(now, key))
+        differ += [f"{k}: checkpoint {a.get(k, '<absent>')!r}, config {b.get(k, '<absent>')!r}"
+                   for k in sorted(set(a) | set(b)) if a.get(k, "<absent>") != b.get(k, "<absent>")]
+    if differ:
+        fix = ("resume with the same settings, or train into a new out_dir" if for_resume
+               else "set the same values (e.g. the same preset), or point eval.checkpoint at a matching checkpoint")
+        raise CheckpointError(
+            f"checkpoint {str(path)!r} was trained with other settings than the config ({'; '.join(differ[:4])}"
+            f"{'; ...' if len(differ) > 4 else ''}); {fix}."
+        )
+    return payload
+
+
+def mark_stale(out: Path, names: tuple[str, ...]) -> list[str]:
+    """Rename earlier outputs ``x.ext`` to ``x.stale.ext`` before a stage that replaces them,
+    so that a run failing half-way never leaves old results looking current."""
+    moved = []
+    for name in names:
+        path = out / name
+        if path.exists():
+            stem, dot, ext = name.partition(".")
+            os.replace(path, out / f"{stem}.stale{dot}{ext}")
+            moved.append(name)
+    if moved:
+        log.info("marked earlier %s in %s stale (*.stale.*): this run replaces them", ", ".join(moved), out)
+    return moved
+
+
+# -- data ---------------------------------------------------------------------------------------
+def dataset_spec(cfg: RunConfig) -> DatasetSpec:
     return DatasetSpec(env=cfg.env.name, n_episodes=cfg.data.n_episodes, steps=cfg.data.steps,
-                       seed=cfg.seed, render_size=cfg.env.render_size, env_options=_plain(cfg.env.options) or {})
+                       seed=cfg.seed, render_size=cfg.env.render_size, env_options=dict(cfg.env_options))
 
 
-def prepare_dataset(cfg, generate: bool = True) -> TrajectoryDataset:
-    """Generate the dataset (or reuse a complete one with the same spec) and open it."""
-    if generate:
-        return generate_dataset(dataset_spec(cfg), Path(cfg.data.dir), progress=cfg.progress)
-    return TrajectoryDataset(cfg.data.dir)
+_SPEC_KEYS = {"env": "env.name", "n_episodes": "data.n_episodes", "steps": "data.steps", "seed": "seed",
+              "render_size": "env.render_size", "env_options": "env (options)"}
 
 
-def build_encoder(cfg, device: torch.device | str = "cpu") -> FrozenEncoder:
+def generate(cfg: RunConfig) -> TrajectoryDataset:
+    """Generate the dataset (or reuse a complete one with the same spec)."""
+    return generate_dataset(dataset_spec(cfg), Path(cfg.data.dir), progress=cfg.progress)
+
+
+def open_dataset(cfg: RunConfig) -> TrajectoryDataset:
+    """The dataset on disk, refused unless it was generated with exactly this config's spec."""
+    dataset = TrajectoryDataset(cfg.data.dir)
+    wanted = dataset_spec(cfg).to_dict()
+    found = dataset.spec.to_dict()
+    differ = [f"{_SPEC_KEYS[k]}: dataset {found[k]!r}, config {wanted[k]!r}" for k in wanted if wanted[k] != found[k]]
+    if differ:
+        raise DataError(
+            f"dataset at {cfg.data.dir!r} was generated with other settings ({'; '.join(differ)}); set them to match, "
+            f"or choose a new data.dir and include the `generate` stage."
+        )
+    return dataset
+
+
+def build_encoder(cfg: RunConfig, device: torch.device | str = "cpu") -> FrozenEncoder:
     e = cfg.encoder
-    return make_encoder(e.name, resolution=e.resolution, weights=str(e.weights), seed=cfg.seed,
-                        mean=tuple(e.mean), std=tuple(e.std)).to(device)
+    try:
+        encoder = make_encoder(e.name, resolution=e.resolution, weights=str(e.weights), seed=cfg.seed,
+                               mean=tuple(e.mean), std=tuple(e.std), **cfg.encoder_options)
+    except TypeError as err:  # an option the encoder's factory does not take
+        if "unexpected keyword" not in str(err):
+            raise
+        key = str(err).rsplit("'", 2)[-2] if "'" in str(err) else "?"
+        raise ConfigError(f"unknown config key 'encoder.{key}'; encoder {e.name!r} does not take it.") from None
+    return encoder.to(device)
 
 
-def prepare_latents(cfg, dataset: TrajectoryDataset, encoder: FrozenEncoder, build: bool = True):
-    """The on-disk latent cache (built once), or on-the-fly encoding when ``encoder.cache=false``."""
+def encode(cfg: RunConfig, dataset: TrajectoryDataset, encoder: FrozenEncoder) -> None:
+    """Build the on-disk latent cache (nothing to do when ``encoder.cache=false``)."""
+    if cfg.encoder.cache:
+        build_latent_cache(dataset, encoder, batch_size=cfg.encoder.batch_size, progress=cfg.progress)
+    else:
+        log.info("encoder.cache=false: frames are encoded on the fly while training; nothing to encode")
+
+
+def open_latents(cfg: RunConfig, dataset: TrajectoryDataset, encoder: FrozenEncoder):
+    """The checked latent cache, or on-the-fly encoding when ``encoder.cache=false``."""
     if not cfg.encoder.cache:
-        from dinowm_rl.data.latent_cache import EncodedOnTheFly
-
         return EncodedOnTheFly(dataset, encoder)
-    if build:
-        return build_latent_cache(dataset, encoder, batch_size=cfg.encoder.batch_size, progress=cfg.progress)
-    from dinowm_rl.data.latent_cache import cache_path
-
-    return LatentCache(cache_path(dataset, encoder))
+    return open_latent_cache(dataset, encoder)
 
 
 @dataclass
 class Splits:
     train_episodes: torch.Tensor
     val_episodes: torch.Tensor
-    train_windows: FrameskipWindows
-    val_windows: FrameskipWindows
-    action_norm: Normalizer
-    proprio_norm: Normalizer
 
 
-def make_splits(cfg, dataset: TrajectoryDataset) -> Splits:
-    """Split by trajectory and fit normalisers on the training trajectories only."""
-    train_ep, val_ep = split_episodes(dataset.n_episodes, cfg.data.val_fraction, cfg.seed)
-    h, fs = cfg.model.history, cfg.env.frameskip
-    windows = [FrameskipWindows(dataset.episode_starts, dataset.episode_len, ep, h, fs) for ep in (train_ep, val_ep)]
-    rows = (dataset.episode_starts[train_ep][:, None] + torch.arange(dataset.episode_len)).reshape(-1)
+def split(cfg: RunConfig, n_episodes: int) -> Splits:
+    """Train/validation split by trajectory (needs no data, only the episode count)."""
+    return Splits(*split_episodes(n_episodes, cfg.data.val_fraction, cfg.seed))
+
+
+def fit_normalizers(dataset: TrajectoryDataset, train_episodes: torch.Tensor) -> tuple[Normalizer, Normalizer]:
+    """Action and proprio statistics of the training trajectories only."""
+    rows = (dataset.episode_starts[train_episodes][:, None] + torch.arange(dataset.episode_len)).reshape(-1)
     action_rows = rows[(rows - dataset.episode_starts[0]) % dataset.episode_len < dataset.episode_len - 1]
-    return Splits(train_ep, val_ep, *windows,
-                  action_norm=Normalizer.fit(dataset.actions[action_rows]),
-                  proprio_norm=Normalizer.fit(dataset.proprio[rows]))
+    return Normalizer.fit(dataset.actions[action_rows]), Normalizer.fit(dataset.proprio[rows])
 
 
-def world_model_config(cfg, encoder: FrozenEncoder) -> WorldModelConfig:
-    env_cls = ENVS.get(cfg.env.name)
+# -- model --------------------------------------------------------------------------------------
+def world_model_config(cfg: RunConfig, encoder: FrozenEncoder, action_dim: int, proprio_dim: int) -> WorldModelConfig:
     m = cfg.model
     return WorldModelConfig(
         emb_dim=encoder.emb_dim, num_patches=encoder.num_patches, history=m.history,
-        action_dim=cfg.env.frameskip * env_cls.action_dim, proprio_dim=env_cls.proprio_dim,
+        action_dim=cfg.env.frameskip * action_dim, proprio_dim=proprio_dim,
         action_emb_dim=m.action_emb_dim, proprio_emb_dim=m.proprio_emb_dim, depth=m.depth, heads=m.heads,
         dim_head=m.dim_head, mlp_dim=m.mlp_dim, dropout=m.dropout,
     )
 
 
-def train_world_model(cfg, dataset, latents, splits: Splits, encoder: FrozenEncoder, device) -> tuple[DinoWorldModel, Trainer]:
+def train_world_model(cfg: RunConfig, dataset: TrajectoryDataset, latents, splits: Splits,
+                      encoder: FrozenEncoder, device) -> Trainer:
     """Train (or resume) the predictor; checkpoints land in ``${out_dir}/checkpoints``."""
     torch.manual_seed(cfg.seed)
-    model = DinoWorldModel(world_model_config(cfg, encoder))
+    action_norm, proprio_norm = fit_normalizers(dataset, splits.train_episodes)
+    action_dim, proprio_dim = dataset.actions.shape[-1], dataset.proprio.shape[-1]
+    model = DinoWorldModel(world_model_config(cfg, encoder, action_dim, proprio_dim))
     t = cfg.train
     tcfg = TrainConfig(epochs=t.epochs, batch_size=t.batch_size, lr_predictor=t.lr_predictor,
                        lr_embeddings=t.lr_embeddings, weight_decay=t.weight_decay, grad_clip=t.grad_clip,
                        max_steps_per_epoch=t.max_steps_per_epoch, val_max_batches=t.val_max_batches,
                        checkpoint_every=t.checkpoint_every, seed=cfg.seed, device=str(device))
-    batcher = lambda w: WindowBatcher(w, latents, dataset.actions, dataset.proprio,  # noqa: E731
-                                      splits.action_norm, splits.proprio_norm, device)
+    h, fs = cfg.model.history, cfg.env.frameskip
+
+    def batcher(episodes):
+        windows = FrameskipWindows(dataset.episode_starts, dataset.episode_len, episodes, h, fs)
+        return WindowBatcher(windows, latents, dataset.actions, dataset.proprio, action_norm, proprio_norm, device)
+
     extra = {
-        "config": _plain(cfg),
-        "normalizers": {"action": splits.action_norm.to_dict(), "proprio": splits.proprio_norm.to_dict()},
+        "config": dataclasses.asdict(cfg),
+        "normalizers": {"action": action_norm.to_dict(), "proprio": proprio_norm.to_dict()},
         "encoder": {"name": encoder.info.name, "weights_id": encoder.info.weights_id,
                     "resolution": encoder.info.resolution},
+        "dataset": {"fingerprint": dataset.fingerprint(), **dataset.spec.to_dict()},
     }
-    trainer = Trainer(model, batcher(splits.train_windows), batcher(splits.val_windows), tcfg,
+    trainer = Trainer(model, batcher(splits.train_episodes), batcher(splits.val_episodes), tcfg,
                       Path(cfg.out_dir) / "checkpoints", extra, progress=cfg.progress)
     trainer.fit(resume=cfg.train.resume)
     export_safetensors(trainer.dir, trainer.state())
-    return model.eval(), trainer
+    return trainer
 
 
 def load_world_model(path: str | Path, device="cpu", encoder: FrozenEncoder | None = None) -> tuple[DinoWorldModel, dict]:
@@ -135,20 +281,26 @@ def load_world_model(path: str | Path, device="cpu", encoder: FrozenEncoder | No
                 f"set encoder.name/encoder.weights/encoder.resolution to match it."
             )
     model = DinoWorldModel(WorldModelConfig(**payload["world_model_config"]))
-    model.load_state_dict(payload["model"])
+    try:
+        model.load_state_dict(payload["model"])
+    except RuntimeError as err:
+        raise CheckpointError(f"checkpoint {str(path)!r} does not fit its own model config ({str(err)[:200]}).") from None
     return model.to(device).eval(), payload
 
 
-def checkpoint_path(cfg) -> Path:
+def checkpoint_path(cfg: RunConfig) -> Path:
     """``eval.checkpoint`` if set, else this run's ``${out_dir}/checkpoints/last.pt``."""
-    chosen = cfg.eval.get("checkpoint")
-    return Path(chosen) if chosen else Path(cfg.out_dir) / "checkpoints" / LAST
+    return Path(cfg.eval.checkpoint) if cfg.eval.checkpoint else Path(cfg.out_dir) / "checkpoints" / LAST
 
 
-def normalized_action_bounds(cfg, action_norm: Normalizer) -> tuple[torch.Tensor, torch.Tensor]:
-    """The raw env's action box, tiled over the frameskip and mapped to normalised token units."""
-    spec = make_env(cfg.env.name, render_size=8, **(_plain(cfg.env.options) or {})).action_spec
-    low = spec.space.low.repeat(cfg.env.frameskip)
-    high = spec.space.high.repeat(cfg.env.frameskip)
-    mean, std = action_norm.mean.repeat(cfg.env.frameskip), action_norm.std.repeat(cfg.env.frameskip)
+def normalized_action_bounds(env, frameskip: int, action_norm: Normalizer) -> tuple[torch.Tensor, torch.Tensor]:
+    """``env``'s action box (from its spec), tiled over the frameskip, in normalised token units."""
+    space = env.action_spec.space
+    low, high = space.low.repeat(frameskip), space.high.repeat(frameskip)
+    mean, std = action_norm.mean.repeat(frameskip), action_norm.std.repeat(frameskip)
     return (low - mean) / std, (high - mean) / std
+
+
+def make_eval_env(cfg: RunConfig):
+    """A fresh real env as the config describes it."""
+    return make_env(cfg.env.name, render_size=cfg.env.render_size, **cfg.env_options)

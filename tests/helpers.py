@@ -18,3 +18,23 @@ TINY = [
 def tiny_config(tmp_path, *overrides):
     with initialize_config_dir(config_dir=str(CONF), version_base="1.3"):
         return compose("config", overrides=[*TINY, f"out_dir={tmp_path}/run", f"data.dir={tmp_path}/data", *overrides])
+
+
+def tiny_settings(tmp_path, *overrides):
+    """The validated :class:`~dinowm_rl.config.RunConfig` of :func:`tiny_config`."""
+    from dinowm_rl.config import validate_config
+
+    return validate_config(tiny_config(tmp_path, *overrides))
+
+
+def train_tiny(settings, device="cpu"):
+    """Generate, encode and train through the pipeline's stage functions; returns the trainer."""
+    from dinowm_rl import pipeline
+
+    pipeline.preflight(settings)
+    dataset = pipeline.generate(settings)
+    encoder = pipeline.build_encoder(settings)
+    pipeline.encode(settings, dataset, encoder)
+    latents = pipeline.open_latents(settings, dataset, encoder)
+    splits = pipeline.split(settings, dataset.n_episodes)
+    return pipeline.train_world_model(settings, dataset, latents, splits, encoder, device)

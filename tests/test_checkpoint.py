@@ -4,22 +4,23 @@ from safetensors.torch import load_file
 
 from dinowm_rl import pipeline
 from dinowm_rl.errors import CheckpointError
-from helpers import tiny_config
+from helpers import tiny_settings, train_tiny
 
 
 def _train(cfg):
-    dataset = pipeline.prepare_dataset(cfg)
-    encoder = pipeline.build_encoder(cfg)
-    latents = pipeline.prepare_latents(cfg, dataset, encoder)
-    splits = pipeline.make_splits(cfg, dataset)
-    return pipeline.train_world_model(cfg, dataset, latents, splits, encoder, "cpu")
+    trainer = train_tiny(cfg)
+    return trainer.model, trainer
+
+
+def tiny_config(tmp_path, *overrides):  # validated settings, under the name these tests use
+    return tiny_settings(tmp_path, *overrides)
 
 
 def test_resume_continues_exactly_where_training_stopped(tmp_path):
     straight, _ = _train(tiny_config(tmp_path / "a", "train.epochs=2"))
     _train(tiny_config(tmp_path / "b", "train.epochs=1"))
     resumed, trainer = _train(tiny_config(tmp_path / "b", "train.epochs=2", "train.resume=true"))
-    assert [h["epoch"] for h in trainer.history] == [1, 2]
+    assert [h["epoch"] for h in trainer.epoch_log] == [1, 2]
     for (name, a), b in zip(straight.state_dict().items(), resumed.state_dict().values()):
         torch.testing.assert_close(a, b, msg=name)
 
@@ -80,7 +81,7 @@ def test_crash_mid_epoch_loses_only_the_steps_since_the_last_checkpoint(tmp_path
 def test_training_without_a_latent_cache(tmp_path):
     cfg = tiny_config(tmp_path, "encoder.cache=false")
     _, trainer = _train(cfg)
-    assert len(trainer.history) == 1 and trainer.history[0]["val_loss"] > 0
+    assert len(trainer.epoch_log) == 1 and trainer.epoch_log[0]["val_loss"] > 0
     assert not (tmp_path / "data" / "latents").exists()
 
 

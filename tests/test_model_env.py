@@ -76,11 +76,13 @@ def test_plan_cem_is_torchrl_cem_plus_its_whole_plan():
     state = env.make_state(torch.zeros(2, 1, 1, 2), torch.zeros(2, 1, 2), torch.zeros(2, 0, 4), goal, torch.zeros(2, 2))
     args = dict(planning_horizon=3, optim_steps=6, num_candidates=64, top_k=8)
     torch.manual_seed(1)
-    reference = CEMPlanner(env, **args)(state.clone())["action"]
+    torchrl_cem = CEMPlanner(env, **args)
+    reference = [torchrl_cem(state.clone())["action"] for _ in range(2)]
     torch.manual_seed(1)
-    planner = PlanCEMPlanner(env, **args)
-    ours = planner(state.clone())["action"]
-    torch.testing.assert_close(ours, reference)
+    planner = PlanCEMPlanner(env, **args)  # warm_start=False: every plan starts from mean 0 / std 1
+    ours = [planner(state.clone())["action"] for _ in range(2)]
+    torch.testing.assert_close(ours, reference)  # same draws, same first actions, plan after plan
+    ours = ours[-1]
     assert planner.last_plan.shape == (2, 3, 4)
     torch.testing.assert_close(planner.last_plan[:, 0], ours)
     # executing the whole plan open loop in the model brings the latent near each goal
@@ -94,10 +96,11 @@ def test_registry_cem_is_torchrl_cem_planner_itself(tiny_wm_config):
     from dinowm_rl.planners import make_planner
 
     env = _env(tiny_wm_config)
-    planner = make_planner("cem", env, horizon=2, num_candidates=8, top_k=2, optim_steps=1)
+    planner = make_planner("cem", env, {"horizon": 2, "num_candidates": 8, "top_k": 2, "optim_steps": 1})
     assert type(planner) is CEMPlanner
+    assert (planner.planning_horizon, planner.num_candidates, planner.top_k, planner.optim_steps) == (2, 8, 2, 1)
     with pytest.raises(ConfigError, match="planner.top_k"):
-        make_planner("cem", env, top_k=1)
+        make_planner("cem", env, {"top_k": 1})
 
 
 def test_shared_history_is_computed_once_and_changes_nothing(tiny_wm_config):

@@ -1,4 +1,7 @@
-"""PushT environment: success test, state round-trips, determinism, specs, rendering, explorer."""
+"""PushT environment: success test, state round-trips, determinism, specs, rendering, explorer.
+
+The GoalEnv contract shared with the other envs is tested in test_envs.py; this file is PushT's physics.
+"""
 import math
 
 import numpy as np
@@ -19,10 +22,22 @@ def _step(env, td, action):
     return env.step(td.set("action", torch.as_tensor(action, dtype=torch.float32)))["next"]
 
 
+@pytest.fixture(scope="module")
+def score():
+    return PushTEnv(render_size=16, seed=0).score
+
+
 def test_registered():
     assert ENVS.get("pusht") is PushTEnv
-    assert make_env("pusht", render_size=32).render_size == 32
-    assert (PushTEnv.action_dim, PushTEnv.proprio_dim, PushTEnv.state_dim) == (2, 4, 7)
+    env = make_env("pusht", render_size=32)
+    assert env.render_size == 32
+    assert (env.action_dim, env.proprio_dim, env.state_dim) == (2, 4, 7)
+
+
+def test_eval_state_alias_matches_score(score):
+    # the static alias stays until every caller scores through the instance
+    goal, now = _state(), _state(block=(310.0, 300.0))
+    assert PushTEnv.eval_state(goal, now) == score(goal, now)
 
 
 @pytest.mark.parametrize("bad", [0, -3, 2.5, "64", True])
@@ -31,50 +46,50 @@ def test_render_size_validated(bad):
         PushTEnv(render_size=bad)
 
 
-def test_success_inside_thresholds():
+def test_success_inside_thresholds(score):
     goal = _state()
     now = goal.copy()
     now[:4] += np.array([5.0, -5.0, 5.0, 5.0])  # |d| = 10
     now[4] += math.pi / 9 - 0.01
-    out = PushTEnv.eval_state(goal, now)
+    out = score(goal, now)
     assert out["success"] is True
     assert out["pos_dist"] == pytest.approx(10.0, abs=1e-4)
 
 
-def test_success_fails_just_over_position_threshold():
+def test_success_fails_just_over_position_threshold(score):
     goal = _state()
     now = goal.copy()
     now[2] += 20.05
-    out = PushTEnv.eval_state(goal, now)
+    out = score(goal, now)
     assert not out["success"] and out["pos_dist"] > 20
     # the agent's position counts too, not only the block's
     now = goal.copy()
     now[0] += 12.0
     now[3] += 16.2  # sqrt(12^2 + 16.2^2) ~ 20.16
-    assert not PushTEnv.eval_state(goal, now)["success"]
+    assert not score(goal, now)["success"]
 
 
-def test_success_fails_just_over_angle_threshold():
+def test_success_fails_just_over_angle_threshold(score):
     goal = _state(angle=1.0)
     now = goal.copy()
     now[4] = 1.0 + math.pi / 9 + 0.01
-    out = PushTEnv.eval_state(goal, now)
+    out = score(goal, now)
     assert not out["success"]
     assert out["angle_dist"] == pytest.approx(math.pi / 9 + 0.01, abs=1e-5)
 
 
-def test_success_wraps_angles():
-    out = PushTEnv.eval_state(_state(angle=0.05), _state(angle=2 * math.pi - 0.05))
+def test_success_wraps_angles(score):
+    out = score(_state(angle=0.05), _state(angle=2 * math.pi - 0.05))
     assert out["success"]
     assert out["angle_dist"] == pytest.approx(0.1, abs=1e-5)
-    assert PushTEnv.eval_state(_state(angle=0.0), _state(angle=math.pi))["angle_dist"] == pytest.approx(math.pi)
+    assert score(_state(angle=0.0), _state(angle=math.pi))["angle_dist"] == pytest.approx(math.pi)
 
 
-def test_success_batched():
+def test_success_batched(score):
     goal = np.stack([_state(), _state()])
     now = goal.copy()
     now[1, 2] += 25.0
-    out = PushTEnv.eval_state(goal, now)
+    out = score(goal, now)
     assert out["success"].tolist() == [True, False]
     assert out["pos_dist"].shape == (2,)
 
@@ -176,17 +191,11 @@ def test_explorer_moves_block():
     moved = 0
     for k in range(20):
         env.set_seed(k)
-        td = env.reset()
-        s0 = env.get_state()
-        explorer = PushTEnv.make_explorer(np.random.default_rng(100 + k))
-        actions = []
-        for _ in range(50):
-            a = explorer(env)
-            assert a.shape == (2,) and np.all(np.abs(a) <= env.action_max)
-            actions.append(a)
-            td = _step(env, td, a)
-        s = env.get_state()
+        rollout = env.rollout(50, env.make_explorer(100 + k))
+        actions = rollout["action"].numpy()
+        assert actions.shape == (50, 2) and np.all(np.abs(actions) <= env.action_max)
+        s0, s = rollout["state"][0].numpy(), rollout["next", "state"][-1].numpy()
         moved += bool(np.linalg.norm(s[2:4] - s0[2:4]) > 10.0 or abs(s[4] - s0[4]) > 0.2)
         # varied actions, not a constant push
-        assert np.std(np.asarray(actions), axis=0).min() > 2.0
+        assert np.std(actions, axis=0).min() > 2.0
     assert moved >= 14, f"explorer moved the block in only {moved}/20 trajectories"

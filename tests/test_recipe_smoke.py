@@ -44,14 +44,14 @@ def test_end_to_end_smoke_and_same_seed_same_results(tmp_path):
 
 def test_executing_several_actions_per_plan(tmp_path):
     results = _recipe().run(tiny_config(tmp_path, "planner=cem_plan", "eval.actions_per_plan=2", "eval.random_baseline=false",
-                                        "eval.video_episodes=0"))
+                                        "eval.video_episodes=0", "planner.warm_start=true"))
     assert results["planner"] == "cem_plan" and results["n_episodes"] == 2
 
 
 @pytest.mark.parametrize(
     "override, key",
     [("train.epochs=-1", "train.epochs"), ("data.val_fraction=1.5", "data.val_fraction"),
-     ("planner.precision=fp16", "planner.precision"), ("eval.budget=12", "eval.budget"),
+     ("eval.precision=fp16", "eval.precision"), ("eval.budget=12", "eval.budget"),
      ("encoder.resolution=50", "encoder.resolution"), ("eval.actions_per_plan=2", "eval.actions_per_plan")],
 )
 def test_bad_config_values_name_the_key(tmp_path, override, key):

@@ -25,7 +25,8 @@ from tqdm.auto import tqdm
 from dinowm_rl.data.atomic import (COMPLETE_MARKER, OWNER_MARKER, check_replaceable, content_digest, digest_id,
                                    folder_lock, owner_kind, read_complete_marker, staged_directory, verify_digest,
                                    write_json_atomic)
-from dinowm_rl.envs import ENVS
+from dinowm_rl.data.collection import collect_episode
+from dinowm_rl.envs import make_env
 from dinowm_rl.errors import DataError
 
 log = logging.getLogger(__name__)
@@ -46,31 +47,6 @@ class DatasetSpec:
 
     def to_dict(self) -> dict:
         return asdict(self)
-
-
-def collect_episode(env, explorer, steps: int) -> TensorDict:
-    """Roll the explorer for ``steps`` actions; returns ``steps + 1`` rows (see module doc)."""
-    td = env.reset()
-    frames, proprios, states, actions = [td["pixels"]], [td["proprio"]], [td["state"]], []
-    for _ in range(steps):
-        action = torch.as_tensor(explorer(env), dtype=torch.float32)
-        td = env.step(td.set("action", action))["next"]
-        actions.append(action)
-        frames.append(td["pixels"])
-        proprios.append(td["proprio"])
-        states.append(td["state"])
-    actions.append(torch.zeros_like(actions[0]))  # padding row for the final frame
-    n = steps + 1
-    return TensorDict(
-        {
-            "step": torch.arange(n),
-            "pixels": torch.stack(frames),  # (n, S, S, 3) uint8
-            "action": torch.stack(actions),  # (n, a)
-            "proprio": torch.stack(proprios),  # (n, p)
-            "state": torch.stack(states),  # (n, s)
-        },
-        batch_size=[n],
-    )
 
 
 def generate_dataset(spec: DatasetSpec, path: Path, progress: bool = True) -> "TrajectoryDataset":
@@ -97,8 +73,7 @@ def generate_dataset(spec: DatasetSpec, path: Path, progress: bool = True) -> "T
 
 
 def _generate_into(spec: DatasetSpec, path: Path, progress: bool) -> None:
-    env_cls = ENVS.get(spec.env)
-    env = env_cls(render_size=spec.render_size, **spec.env_options)
+    env = make_env(spec.env, render_size=spec.render_size, **spec.env_options)
     rows = spec.n_episodes * (spec.steps + 1)
     seeds = np.random.SeedSequence(spec.seed).generate_state(spec.n_episodes)  # one seed per episode
     moved = 0
@@ -106,12 +81,11 @@ def _generate_into(spec: DatasetSpec, path: Path, progress: bool) -> None:
         storage = LazyMemmapStorage(rows, scratch_dir=tmp)
         for ep in tqdm(range(spec.n_episodes), desc=f"collect {spec.env}", disable=not progress, unit="ep"):
             env.set_seed(int(seeds[ep]))
-            explorer = env_cls.make_explorer(np.random.default_rng(int(seeds[ep])))
-            data = collect_episode(env, explorer, spec.steps)
+            data = collect_episode(env, env.make_explorer(int(seeds[ep])), spec.steps)
             data["episode"] = torch.full((spec.steps + 1,), ep, dtype=torch.int64)
             start = ep * (spec.steps + 1)
             storage.set(torch.arange(start, start + spec.steps + 1), data)
-            moved += int(_object_moved(env_cls, data["state"]))
+            moved += int(env.object_moved(data["state"][0].numpy(), data["state"][-1].numpy()))
         storage.dumps(tmp)
         del storage  # close the memmaps before hashing them
         files = [p.name for p in tmp.iterdir() if p.name not in (COMPLETE_MARKER, OWNER_MARKER)]
@@ -121,12 +95,6 @@ def _generate_into(spec: DatasetSpec, path: Path, progress: bool) -> None:
              "digest": content_digest(tmp, files), "format": FORMAT_VERSION},
         )
     log.info("dataset %s: %d episodes, %d frames; object moved in %d", path, spec.n_episodes, rows, moved)
-
-
-def _object_moved(env_cls, states: torch.Tensor) -> bool:
-    """Whether an episode changed the manipulated object (a data-quality statistic only)."""
-    moved = getattr(env_cls, "object_moved", None)
-    return bool(moved(states[0].numpy(), states[-1].numpy())) if moved else False
 
 
 class TrajectoryDataset:

@@ -84,8 +84,15 @@ class DinoV2PatchEncoder(FrozenEncoder):
             else:
                 state = load_state_dict_file(weights)
                 weights_id = f"file:{weights}@{file_digest(weights)}"
-            state = checkpoint_filter_fn(state, vit)
-            missing, unexpected = vit.load_state_dict(state, strict=False)
+            try:
+                state = checkpoint_filter_fn(state, vit)
+                missing, unexpected = vit.load_state_dict(state, strict=False)
+            except (RuntimeError, ValueError, KeyError) as err:  # tensor shapes of another architecture
+                first = str(err).strip().splitlines()
+                raise CheckpointError(
+                    f"weights {weights!r} do not fit {variant} ({first[-1].strip()[:200] if first else type(err).__name__}). "
+                    f"Pass the official {url.rsplit('/', 1)[-1]} or a state dict of timm's {arch}."
+                ) from None
             if missing or unexpected:
                 raise CheckpointError(
                     f"weights {weights!r} do not fit {variant}: missing keys {missing[:5]}, "
@@ -106,5 +113,13 @@ class DinoV2PatchEncoder(FrozenEncoder):
         return cls(vit, info)
 
 
-for _name in _VARIANTS:
-    ENCODERS.add(_name, lambda _v=_name, **kw: DinoV2PatchEncoder.build(_v, **kw))
+@ENCODERS.register("dinov2_vits14")
+def dinov2_vits14(**options) -> DinoV2PatchEncoder:
+    """DINOv2 ViT-S/14 patch tokens (384-d), the paper's encoder."""
+    return DinoV2PatchEncoder.build("dinov2_vits14", **options)
+
+
+@ENCODERS.register("dinov2_vitb14")
+def dinov2_vitb14(**options) -> DinoV2PatchEncoder:
+    """DINOv2 ViT-B/14 patch tokens (768-d)."""
+    return DinoV2PatchEncoder.build("dinov2_vitb14", **options)

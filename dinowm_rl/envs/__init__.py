@@ -1,5 +1,8 @@
-"""Goal-reaching environments of the paper, one file per physics family, chosen through `ENVS`."""
-from dinowm_rl.envs.registry import ENVS, make_env
-from dinowm_rl.envs import pusht  # noqa: F401  (registers "pusht")
+"""Goal-reaching environments of the paper, one file per physics family, chosen through `ENVS`.
 
-__all__ = ["ENVS", "make_env"]
+Importing this package imports no simulator: each env module loads when `make_env` first builds it.
+"""
+from dinowm_rl.envs.base import GoalEnv, StatePolicy
+from dinowm_rl.envs.registry import ENVS, make_env
+
+__all__ = ["ENVS", "GoalEnv", "StatePolicy", "make_env"]

@@ -10,17 +10,13 @@ reference's convention), and the fixed green T at (256, 256, pi/4) is only drawn
 from __future__ import annotations
 
 import math
-from typing import Callable
 
 import numpy as np
 import pymunk
-import torch
+import torch  # noqa: F401  (the doctests use it)
 from PIL import Image, ImageDraw
-from tensordict import TensorDict, TensorDictBase
-from torchrl.data import Bounded, Categorical, Composite, Unbounded
-from torchrl.envs import EnvBase
 
-from dinowm_rl.envs.registry import ENVS
+from dinowm_rl.envs.base import GoalEnv, StatePolicy, goal_verdict, to_numpy
 
 #: Side of the simulation canvas, in pixels; every state coordinate is in these units.
 WORLD_SIZE = 512.0
@@ -70,9 +66,28 @@ def _to_world(points: np.ndarray, x: float, y: float, angle: float) -> np.ndarra
     return points @ rot.T + np.array([x, y])
 
 
-@ENVS.register("pusht")
-class PushTEnv(EnvBase):
-    """PushT with DINO-WM's semantics as a TorchRL environment (``batch_size=[]``, cpu).
+def score_pusht(goal_state, state) -> dict:
+    """The paper's PushT success test between two states (7,) or batches (..., 7).
+
+    ``pos_dist`` is the norm of the 4-vector (agent_xy, block_xy) difference, ``angle_dist`` the
+    wrapped block-angle difference in [0, pi]; success needs ``pos_dist < 20`` and
+    ``angle_dist < pi / 9``. Batched inputs give arrays of shape ``(...)``.
+
+    Examples:
+        >>> g = np.array([100, 100, 250, 250, 0.05, 0, 0])
+        >>> s = np.array([110, 100, 250, 250, 2 * np.pi - 0.05, 0, 0])
+        >>> score_pusht(g, s)["success"]
+        True
+    """
+    g, s = to_numpy(goal_state), to_numpy(state)
+    pos_dist = np.linalg.norm(g[..., :4] - s[..., :4], axis=-1)
+    angle_dist = np.abs(wrap_angle(g[..., 4] - s[..., 4]))
+    success = (pos_dist < SUCCESS_POS_THRESHOLD) & (angle_dist < SUCCESS_ANGLE_THRESHOLD)
+    return goal_verdict(success, pos_dist=pos_dist, angle_dist=angle_dist)
+
+
+class PushTEnv(GoalEnv):
+    """PushT with DINO-WM's semantics as a :class:`~dinowm_rl.envs.base.GoalEnv` (``batch_size=[]``, cpu).
 
     State (7,): ``[agent_x, agent_y, block_x, block_y, block_angle, agent_vx, agent_vy]`` in pixels of
     the 512 canvas (angle in radians, not wrapped, so that ``set_state``/``get_state`` round-trip).
@@ -94,6 +109,8 @@ class PushTEnv(EnvBase):
 
     Examples:
         >>> env = PushTEnv(render_size=64, seed=0)
+        >>> env.action_dim, env.proprio_dim, env.state_dim
+        (2, 4, 7)
         >>> td = env.reset()
         >>> td["pixels"].shape, td["proprio"].shape, td["state"].shape
         (torch.Size([64, 64, 3]), torch.Size([4]), torch.Size([7]))
@@ -101,10 +118,6 @@ class PushTEnv(EnvBase):
         >>> td["next", "pixels"].dtype
         torch.uint8
     """
-
-    action_dim = 2
-    proprio_dim = 4
-    state_dim = 7
 
     sim_hz = 100
     control_hz = 10
@@ -123,46 +136,16 @@ class PushTEnv(EnvBase):
         supersample: int = 2,
         **kwargs,
     ):
-        if isinstance(render_size, bool) or not isinstance(render_size, (int, np.integer)) or render_size <= 0:
-            raise ValueError(f"env.render_size must be a positive int, got {render_size!r}")
-        if not (float(action_max) > 0):
-            raise ValueError(f"env.action_max must be > 0, got {action_max!r}")
         if int(supersample) < 1:
             raise ValueError(f"env.supersample must be >= 1, got {supersample!r}")
-        kwargs.setdefault("device", "cpu")
-        super().__init__(batch_size=torch.Size([]), **kwargs)
-        self.render_size = int(render_size)
-        self.action_max = float(action_max)
+        super().__init__(render_size=render_size, seed=seed, action_max=action_max, **kwargs)
         self.friction = float(friction)
         self.keep_agent_inside = bool(keep_agent_inside)
         self.supersample = int(supersample)
         self._draw_size = self.render_size * self.supersample
         self._px = self._draw_size / WORLD_SIZE
         self._background = self._make_background()
-
-        S = self.render_size
-        self.observation_spec = Composite(
-            pixels=Bounded(0, 255, shape=(S, S, 3), dtype=torch.uint8),
-            proprio=Unbounded(shape=(self.proprio_dim,), dtype=torch.float32),
-            state=Unbounded(shape=(self.state_dim,), dtype=torch.float32),
-            shape=(),
-        )
-        self.action_spec = Bounded(
-            -self.action_max, self.action_max, shape=(self.action_dim,), dtype=torch.float32
-        )
-        # Planning is reward-free (costs are latent distances to a goal); the reward is a constant 0.
-        self.reward_spec = Unbounded(shape=(1,), dtype=torch.float32)
-        # Episodes never end by themselves; callers truncate them.
-        self.done_spec = Composite(
-            done=Categorical(2, shape=(1,), dtype=torch.bool),
-            terminated=Categorical(2, shape=(1,), dtype=torch.bool),
-            shape=(),
-        )
-
-        self._rng = np.random.default_rng()
-        self._set_seed(seed)
-        self._build_space()
-        self.set_state(self.sample_initial_state(self._rng))
+        self._finish_init(action_dim=2, proprio_dim=4, state_dim=7)
 
     # ------------------------------------------------------------------ physics
     def _build_space(self) -> None:
@@ -215,9 +198,7 @@ class PushTEnv(EnvBase):
 
     def set_state(self, state) -> None:
         """Place pusher and block exactly at ``state`` (7,), block at rest, in a fresh space."""
-        s = np.asarray(state.detach().cpu() if torch.is_tensor(state) else state, dtype=np.float64)
-        if s.shape != (self.state_dim,):
-            raise ValueError(f"PushT state must have shape (7,), got {s.shape}")
+        s = self._state_array(state)
         self._build_space()
         self._agent.position = (float(s[0]), float(s[1]))
         self._agent.velocity = (float(s[5]), float(s[6]))
@@ -230,12 +211,11 @@ class PushTEnv(EnvBase):
         self._space.reindex_shapes_for_body(self._agent)
         self._space.reindex_shapes_for_body(self._block)
 
-    @staticmethod
-    def sample_initial_state(rng: np.random.Generator) -> np.ndarray:
+    def sample_state(self, rng: np.random.Generator) -> np.ndarray:
         """A random start (7,) as gym-pusht draws it, resampled while the pusher overlaps the block.
 
         Examples:
-            >>> PushTEnv.sample_initial_state(np.random.default_rng(0)).shape
+            >>> PushTEnv(render_size=16).sample_state(np.random.default_rng(0)).shape
             (7,)
         """
         while True:
@@ -245,8 +225,7 @@ class PushTEnv(EnvBase):
             if _t_distance(agent, block, angle) > AGENT_RADIUS + 2.0:
                 return np.array([*agent, *block, angle, 0.0, 0.0], dtype=np.float32)
 
-    def _simulate(self, action: np.ndarray) -> None:
-        action = np.clip(action, -self.action_max, self.action_max)
+    def _apply_action(self, action: np.ndarray) -> None:
         target = np.array([self._agent.position.x, self._agent.position.y]) + action
         if self.keep_agent_inside:
             lo, hi = 5.0 + AGENT_RADIUS, 506.0 - AGENT_RADIUS
@@ -298,87 +277,46 @@ class PushTEnv(EnvBase):
             img = img.reduce(self.supersample)
         return np.asarray(img, dtype=np.uint8)
 
-    # ----------------------------------------------------------------- TorchRL
-    def _observation(self) -> dict[str, torch.Tensor]:
-        s = self.get_state()
-        return {
-            "pixels": torch.from_numpy(self.render().copy()),
-            "proprio": torch.from_numpy(s[[0, 1, 5, 6]]),
-            "state": torch.from_numpy(s),
-        }
-
-    def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
-        if tensordict is not None and "state" in tensordict.keys():
-            self.set_state(tensordict.get("state"))
-        else:
-            self.set_state(self.sample_initial_state(self._rng))
-        out = self._observation()
-        out["done"] = torch.zeros(1, dtype=torch.bool)
-        out["terminated"] = torch.zeros(1, dtype=torch.bool)
-        return TensorDict(out, batch_size=[])
-
-    def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
-        action = tensordict.get("action").detach().cpu().numpy().astype(np.float64).reshape(2)
-        self._simulate(action)
-        out = self._observation()
-        out["reward"] = torch.zeros(1, dtype=torch.float32)
-        out["done"] = torch.zeros(1, dtype=torch.bool)
-        out["terminated"] = torch.zeros(1, dtype=torch.bool)
-        return TensorDict(out, batch_size=[])
-
-    def _set_seed(self, seed: int | None) -> None:
-        self._rng = np.random.default_rng(seed)
+    def _proprio(self, state: np.ndarray) -> np.ndarray:
+        return state[[0, 1, 5, 6]]  # agent xy and velocity (4,)
 
     # -------------------------------------------------------------- evaluation
-    @staticmethod
-    def eval_state(goal_state, state) -> dict:
-        """The paper's PushT success test between two states (7,) or batches (..., 7).
-
-        ``pos_dist`` is the norm of the 4-vector (agent_xy, block_xy) difference, ``angle_dist`` the
-        wrapped block-angle difference in [0, pi]; success needs ``pos_dist < 20`` and
-        ``angle_dist < pi / 9``. Batched inputs give arrays of shape ``(...)``.
+    def score(self, goal_state, state) -> dict:
+        """:func:`score_pusht`; ``success`` plus ``pos_dist`` and ``angle_dist``.
 
         Examples:
-            >>> g = np.array([100, 100, 250, 250, 0.05, 0, 0])
-            >>> s = np.array([110, 100, 250, 250, 2 * np.pi - 0.05, 0, 0])
-            >>> PushTEnv.eval_state(g, s)["success"]
-            True
+            >>> env = PushTEnv(render_size=16)
+            >>> env.score(env.get_state(), env.get_state())
+            {'success': True, 'pos_dist': 0.0, 'angle_dist': 0.0}
         """
-        g = np.asarray(goal_state.detach().cpu() if torch.is_tensor(goal_state) else goal_state, dtype=np.float64)
-        s = np.asarray(state.detach().cpu() if torch.is_tensor(state) else state, dtype=np.float64)
-        pos_dist = np.linalg.norm(g[..., :4] - s[..., :4], axis=-1)
-        angle_dist = np.abs(wrap_angle(g[..., 4] - s[..., 4]))
-        success = (pos_dist < SUCCESS_POS_THRESHOLD) & (angle_dist < SUCCESS_ANGLE_THRESHOLD)
-        if np.ndim(success) == 0:
-            return {"success": bool(success), "pos_dist": float(pos_dist), "angle_dist": float(angle_dist)}
-        return {"success": success, "pos_dist": pos_dist, "angle_dist": angle_dist}
+        return score_pusht(goal_state, state)
 
-    @staticmethod
-    def object_moved(first_state, last_state, min_shift: float = 10.0, min_turn: float = 0.2) -> bool:
+    #: Deprecated alias of :func:`score_pusht`, for callers that still read it off the class.
+    eval_state = staticmethod(score_pusht)
+
+    def object_moved(self, first_state, last_state, min_shift: float = 10.0, min_turn: float = 0.2) -> bool:
         """Whether the block moved (> ``min_shift`` px) or turned (> ``min_turn`` rad): data quality.
 
         Examples:
-            >>> PushTEnv.object_moved(np.zeros(7), np.array([0, 0, 12, 0, 0, 0, 0]))
+            >>> PushTEnv(render_size=16).object_moved(np.zeros(7), np.array([0, 0, 12, 0, 0, 0, 0]))
             True
         """
-        a, b = np.asarray(first_state, dtype=np.float64), np.asarray(last_state, dtype=np.float64)
+        a, b = to_numpy(first_state), to_numpy(last_state)
         shift = np.linalg.norm(a[2:4] - b[2:4])
         return bool(shift > min_shift or abs(wrap_angle(a[4] - b[4])) > min_turn)
 
     # ---------------------------------------------------------------- explorer
-    @classmethod
-    def make_explorer(cls, rng: np.random.Generator) -> Callable[["PushTEnv"], np.ndarray]:
-        """A scripted, noisy pushing policy for data collection; make a new one per trajectory.
+    def make_explorer(self, seed: int) -> StatePolicy:
+        """A scripted, noisy pushing policy (:class:`PushTExplorer`) for one trajectory.
 
         Examples:
             >>> env = PushTEnv(render_size=32, seed=0)
-            >>> explorer = PushTEnv.make_explorer(np.random.default_rng(0))
-            >>> td = env.reset()
-            >>> a = explorer(env)
-            >>> a.shape, bool(np.all(np.abs(a) <= env.action_max))
-            ((2,), True)
+            >>> rollout = env.rollout(10, env.make_explorer(seed=0))
+            >>> a = rollout["action"]
+            >>> a.shape, bool((a.abs() <= env.action_max).all())
+            (torch.Size([10, 2]), True)
         """
-        return PushTExplorer(rng)
+        return StatePolicy(PushTExplorer(np.random.default_rng(seed), self.action_max))
 
 
 def _t_distance(point: np.ndarray, block_xy: np.ndarray, angle: float) -> float:
@@ -399,20 +337,25 @@ class PushTExplorer:
     through it in a random direction", sometimes a free-space waypoint; speeds, noise levels and
     segment lengths are redrawn per segment so that the action distribution stays broad.
 
+    A callable ``explorer(state (7,)) -> action (2,)`` float32; :meth:`PushTEnv.make_explorer` wraps
+    it as a TensorDict policy.
+
     Args:
         rng: the trajectory's generator (all randomness comes from it).
+        action_max: the env's action bound, in canvas pixels.
         free_prob: probability that a new segment is a free-space move instead of a push.
 
     Examples:
         >>> env = PushTEnv(render_size=32, seed=1)
-        >>> explorer = PushTExplorer(np.random.default_rng(1))
+        >>> explorer = PushTExplorer(np.random.default_rng(1), env.action_max)
         >>> td = env.reset()
         >>> for _ in range(5):
-        ...     td = env.step(td.set("action", torch.as_tensor(explorer(env))))["next"]
+        ...     td = env.step(td.set("action", torch.as_tensor(explorer(env.get_state()))))["next"]
     """
 
-    def __init__(self, rng: np.random.Generator, free_prob: float = 0.2):
+    def __init__(self, rng: np.random.Generator, action_max: float, free_prob: float = 0.2):
         self.rng = rng
+        self.action_max = float(action_max)
         self.free_prob = free_prob
         self._phase = "none"
         self._steps_left = 0
@@ -470,10 +413,9 @@ class PushTExplorer:
         self._phase = "push"
         self._steps_left = int(rng.integers(3, 12))
 
-    def __call__(self, env: PushTEnv) -> np.ndarray:
-        state = env.get_state()
+    def __call__(self, state: np.ndarray) -> np.ndarray:
         agent = state[:2].astype(np.float64)
-        action_max = float(env.action_max)
+        action_max = self.action_max
         if self._phase == "none" or self._steps_left <= 0:
             self._new_segment(state, action_max)
         if self._phase == "approach":
@@ -485,7 +427,7 @@ class PushTExplorer:
                 self._start_push(state)
         elif np.linalg.norm(self._waypoint - agent) < 8.0:
             self._new_segment(state, action_max)
-            return self(env)
+            return self(state)
         self._steps_left -= 1
 
         delta = self._waypoint - agent

@@ -1,31 +1,32 @@
-"""Environment registry: every environment of the paper is one entry here, chosen by `env.name`."""
+"""Environment registry: every environment of the paper is one entry here, chosen by `env.name`.
+
+Entries are lazy: :meth:`~dinowm_rl.registry.Registry.names` lists them without importing any
+simulator, and an entry's module (and optional physics package) is imported only when built.
+"""
 from __future__ import annotations
 
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from dinowm_rl.registry import Registry
 
-#: name -> a ``torchrl.envs.EnvBase`` subclass following the goal-reaching protocol below.
-#:
-#: An entry class must provide
-#:   * class attributes ``action_dim``, ``proprio_dim``, ``state_dim`` (ints);
-#:   * ``__init__(self, render_size: int = 224, seed: int | None = None, **options)``;
-#:   * keys: observation ``pixels`` (uint8, (S, S, 3)), ``proprio`` (float32), ``state`` (float32),
-#:     action ``action`` (float32, (action_dim,), raw env units); ``reset`` accepts an optional
-#:     ``state`` entry in the input tensordict and then starts from that exact state;
-#:   * ``get_state() -> np.ndarray`` and ``set_state(state)``;
-#:   * ``eval_state(goal_state, state) -> dict`` (static): ``success`` (bool) plus named distances;
-#:   * ``make_explorer(rng: np.random.Generator)`` (classmethod): a scripted data-collection policy,
-#:     a callable ``explorer(env) -> np.ndarray (action_dim,)`` with its own state per trajectory.
-ENVS: Registry[type] = Registry("env")
+if TYPE_CHECKING:
+    from dinowm_rl.envs.base import GoalEnv
+
+#: name -> a :class:`~dinowm_rl.envs.base.GoalEnv` subclass, built as
+#: ``cls(render_size: int = 224, seed: int | None = None, **options)``.
+ENVS: Registry[type[GoalEnv]] = Registry("env")
+ENVS.add_lazy("pusht", "dinowm_rl.envs.pusht:PushTEnv", requires=("pymunk",), pip="pip install pymunk")
+ENVS.add_lazy("point", "dinowm_rl.envs.point:PointEnv")
 
 
-def make_env(name: str, **options: Any):
-    """Build the environment registered as ``name``.
+def make_env(name: str, **options: Any) -> GoalEnv:
+    """Build the environment registered as ``name`` with its ``options`` (``render_size``, ``seed``, ...).
 
     Examples:
-        >>> env = make_env("pusht", render_size=64)
+        >>> env = make_env("point", render_size=64, seed=0)
         >>> env.reset()["pixels"].shape
         torch.Size([64, 64, 3])
+        >>> "pusht" in ENVS.names()
+        True
     """
     return ENVS.get(name)(**options)

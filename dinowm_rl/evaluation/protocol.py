@@ -1,14 +1,18 @@
 """The evaluation protocol: which start/goal pairs, how many steps, how success is judged.
 
-* Goals come from validation episodes: a start row is drawn uniformly, the dataset's own
-  actions are replayed from its state for ``goal_offset`` env steps (25 = frameskip 5 x horizon
-  5 for PushT), and the state and image reached are the goal. Replaying guarantees the goal is
-  reachable in this simulator.
+* Goals come from one of two sources (``env.goal_source``):
+  - ``replay``: a start row of a validation episode is drawn uniformly, the dataset's own
+    actions are replayed from its state for ``goal_offset`` env steps (25 = frameskip 5 x
+    horizon 5 for PushT), and the state and image reached are the goal. Replaying guarantees
+    the goal is reachable in this simulator.
+  - ``random``: start and goal states are drawn independently by ``env.sample_state`` (the
+    paper's protocol for PointMaze, Wall and Reacher).
 * Each episode gets a fixed budget of ``budget`` env steps, executed as action tokens of
   ``frameskip`` raw actions; planning never stops early and never sees simulator success.
-* Success is judged once, by ``env.eval_state(goal_state, final_state)``, after the budget.
+* Success is judged once, by ``env.score(goal_state, final_state)``, after the budget.
 * The same start/goal pairs are run with random action tokens as a baseline.
-All draws come from ``seed``: the same seed gives the same episodes.
+All draws come from ``eval.seed`` (not the data seed): the same seed gives the same episodes,
+and presets are tuned on episodes of another ``eval.seed`` than the one they report.
 """
 from __future__ import annotations
 
@@ -26,8 +30,8 @@ class EvalEpisode:
     """One start/goal pair; states are the env's full state vectors."""
 
     index: int
-    source_episode: int
-    start_row: int
+    source_episode: int  # validation episode the goal was replayed from (-1: random goals)
+    start_row: int  # dataset row of the start (-1: random goals)
     start_state: np.ndarray  # (state_dim,)
     goal_state: np.ndarray  # (state_dim,)
     goal_pixels: np.ndarray  # (S, S, 3) uint8
@@ -65,3 +69,25 @@ def sample_eval_episodes(
                         td["pixels"].numpy().copy(), td["proprio"].numpy().copy())
         )
     return episodes
+
+
+def random_goal_episodes(env, n_episodes: int, seed: int) -> list[EvalEpisode]:
+    """``n_episodes`` pairs of independently drawn start and goal states (``env.sample_state``)."""
+    rng = np.random.default_rng(seed)
+    episodes = []
+    for i in range(n_episodes):
+        start_state, goal_state = env.sample_state(rng), env.sample_state(rng)
+        td = reset_to(env, goal_state)
+        episodes.append(EvalEpisode(i, -1, -1, np.asarray(start_state, np.float64), td["state"].numpy().astype(np.float64),
+                                    td["pixels"].numpy().copy(), td["proprio"].numpy().copy()))
+    return episodes
+
+
+def draw_eval_episodes(goal_source: str, env, n_episodes: int, seed: int, dataset: TrajectoryDataset | None = None,
+                       val_episodes: torch.Tensor | None = None, goal_offset: int = 25) -> list[EvalEpisode]:
+    """The evaluation episodes of ``goal_source`` (``replay`` or ``random``, see module doc)."""
+    if goal_source == "replay":
+        return sample_eval_episodes(dataset, val_episodes, env, n_episodes, goal_offset, seed)
+    if goal_source == "random":
+        return random_goal_episodes(env, n_episodes, seed)
+    raise ValueError(f"env.goal_source must be 'replay' or 'random', got {goal_source!r}")

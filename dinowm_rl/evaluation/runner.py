@@ -9,31 +9,31 @@ import torch
 from tqdm.auto import tqdm
 
 from dinowm_rl.evaluation.protocol import EvalEpisode, reset_to
-from dinowm_rl.planners.mpc import LatentMPC
+from dinowm_rl.evaluation.closed_loop import MPCController
 
 log = logging.getLogger(__name__)
 
 
-def run_protocol(mpc: LatentMPC, make_env, episodes: list[EvalEpisode], budget_tokens: int, policy,
-                 parallel: int, seed: int, record: int = 0, desc: str = "plan", actions_per_plan: int = 1) -> dict:
+def run_protocol(mpc: MPCController, make_env, episodes: list[EvalEpisode], budget_tokens: int, policy,
+                 parallel: int, seed: int, record: int = 0, desc: str = "plan", actions_per_plan: int = 1,
+                 progress: bool = True) -> dict:
     """Run ``policy`` on every episode; return per-episode scores and recorded frames.
 
     ``record`` episodes (the first ones) keep every frame for the video.
     """
     scores, frames = [], []
     t0 = time.time()
-    for start in tqdm(range(0, len(episodes), parallel), desc=desc, unit="batch"):
+    for start in tqdm(range(0, len(episodes), parallel), desc=desc, unit="batch", disable=not progress):
         chunk = episodes[start : start + parallel]
         torch.manual_seed(seed * 7919 + start)  # planner sampling is reproducible per batch
         envs = [make_env() for _ in chunk]
-        eval_state = type(envs[0]).eval_state
         obs = [reset_to(env, ep.start_state) for env, ep in zip(envs, chunk)]
         rollout = mpc.run(
             envs, obs, np.stack([ep.goal_pixels for ep in chunk]), np.stack([ep.goal_proprio for ep in chunk]),
             budget_tokens, policy, record=start < record, actions_per_plan=actions_per_plan,
         )
         for i, (ep, final) in enumerate(zip(chunk, rollout.final_states)):
-            verdict = eval_state(ep.goal_state, final)
+            verdict = envs[i].score(ep.goal_state, final)
             row = {"episode": ep.index, "source_episode": ep.source_episode, "start_row": ep.start_row,
                    **{k: (bool(v) if k == "success" else float(v)) for k, v in verdict.items()}}
             if rollout.final_latent_distance:
@@ -57,8 +57,8 @@ def summarize(scores: list[dict]) -> dict:
     return out
 
 
-def score_start_states(episodes: list[EvalEpisode], eval_state) -> dict:
-    """How far each start already is from its goal (the "do nothing" reference)."""
-    rows = [{k: (bool(v) if k == "success" else float(v)) for k, v in eval_state(ep.goal_state, ep.start_state).items()}
+def score_start_states(episodes: list[EvalEpisode], env) -> dict:
+    """How far each start already is from its goal (the "do nothing" reference), scored by ``env``."""
+    rows = [{k: (bool(v) if k == "success" else float(v)) for k, v in env.score(ep.goal_state, ep.start_state).items()}
             for ep in episodes]
     return summarize(rows)

@@ -1,57 +1,65 @@
-"""CEM that also exposes its whole plan, for MPC that executes several actions per plan.
+"""The cross-entropy method as a :class:`~dinowm_rl.planners.base.SequencePlanner`.
 
-``torchrl.modules.CEMPlanner`` returns only the first action of its mean plan. To execute
-``k > 1`` actions per plan (the reference executes all 5), this subclass runs the same
-algorithm (mean 0 / std 1 start, samples projected into the action spec, elites' mean and std
-as the next distribution) and keeps the final mean plan in ``last_plan``.
+The algorithm is ``torchrl.modules.CEMPlanner``'s (mean 0 / std 1 start, samples projected into
+the action spec, the elites' mean and std as the next distribution), drawing random numbers in
+the same order, so with ``warm_start=False`` and the same torch seed it returns the same first
+action. Being a ``SequencePlanner`` it also keeps the whole plan and can warm start.
 """
 from __future__ import annotations
 
 import torch
-from tensordict import TensorDictBase
-from torchrl.modules import CEMPlanner
+from tensordict import NestedKey, TensorDictBase
+
+from dinowm_rl.planners.base import SequencePlanner
 
 
-class PlanCEMPlanner(CEMPlanner):
-    """``CEMPlanner`` whose final mean plan ``(*batch, horizon, A)`` is kept in ``last_plan``.
+class PlanCEMPlanner(SequencePlanner):
+    """CEM over action sequences; the plan is the final mean ``(*B, horizon, A)``.
+
+    Args:
+        env: the model env to plan in.
+        planning_horizon: actions per plan.
+        optim_steps: CEM iterations.
+        num_candidates: sequences sampled per iteration.
+        top_k: elites refitting the distribution (at least 2: one elite has no std).
+        warm_start: start the mean from the previous plan, shifted (the std restarts at 1).
 
     Examples:
-        >>> # planner = PlanCEMPlanner(env, 5, 30, 300, 30); planner(state); planner.last_plan.shape
-        >>> # torch.Size([5, 10])
+        >>> import torch
+        >>> from dinowm_rl import DinoWMEnv, DinoWorldModel, WorldModelConfig
+        >>> cfg = WorldModelConfig(emb_dim=8, num_patches=4, history=2, depth=1, heads=2, dim_head=4, mlp_dim=16)
+        >>> env = DinoWMEnv(DinoWorldModel(cfg).eval(), -torch.ones(10), torch.ones(10))
+        >>> planner = PlanCEMPlanner(env, planning_horizon=3, optim_steps=2, num_candidates=16, top_k=4)
+        >>> planner(env.reset())["action"].shape, planner.last_plan.shape
+        (torch.Size([10]), torch.Size([3, 10]))
     """
 
-    last_plan: torch.Tensor | None = None
+    def __init__(
+        self,
+        env,
+        planning_horizon: int,
+        optim_steps: int,
+        num_candidates: int,
+        top_k: int,
+        warm_start: bool = False,
+        reward_key: NestedKey = ("next", "reward"),
+        action_key: NestedKey = "action",
+    ):
+        super().__init__(env, planning_horizon, warm_start=warm_start, reward_key=reward_key, action_key=action_key)
+        self.optim_steps, self.num_candidates, self.top_k = optim_steps, num_candidates, top_k
 
-    def planning(self, tensordict: TensorDictBase) -> torch.Tensor:
-        batch = tensordict.batch_size
-        shape = (*batch, self.num_candidates, self.planning_horizon, *self.action_spec.shape)
-        k_dim = len(batch)  # candidates axis
-        start = tensordict.unsqueeze(-1).expand(*batch, self.num_candidates).to_tensordict()
-        mean = torch.zeros(*batch, 1, self.planning_horizon, *self.action_spec.shape,
-                           device=tensordict.device, dtype=self.env.action_spec.dtype)
+    def plan(self, state: TensorDictBase) -> torch.Tensor:
+        batch = state.batch_size
+        k_dim = len(batch)  # candidates axis of (*B, N, T, A)
+        mean = self.initial_plan(state).unsqueeze(k_dim)  # (*B, 1, T, A)
         std = torch.ones_like(mean)
+        shape = (*batch, self.num_candidates, self.planning_horizon, *self.action_spec.shape)
         for _ in range(self.optim_steps):
-            actions = self.env.action_spec.project(mean + std * torch.randn(shape, device=mean.device, dtype=mean.dtype))
-            rollout = self.env.rollout(
-                max_steps=self.planning_horizon, policy=_Replay(actions), auto_reset=False,
-                tensordict=start.clone(), break_when_any_done=False,
-            )
-            returns = rollout.get(self.reward_key).sum(dim=k_dim + 1)  # (*batch, N, 1)
-            elite_idx = returns.topk(self.top_k, dim=k_dim).indices  # (*batch, K, 1)
-            elite_idx = elite_idx.unsqueeze(-1).expand(*batch, self.top_k, self.planning_horizon, *self.action_spec.shape)
+            # One randn per iteration and nothing else random: the draws match torchrl's CEMPlanner.
+            noise = torch.randn(shape, device=mean.device, dtype=mean.dtype)
+            actions = self.action_spec.project(mean + std * noise)  # (*B, N, T, A)
+            elite_idx = self.score(state, actions).topk(self.top_k, dim=k_dim).indices  # (*B, K)
+            elite_idx = elite_idx[..., None, None].expand(*batch, self.top_k, *actions.shape[k_dim + 1 :])
             elites = actions.gather(k_dim, elite_idx)
             mean, std = elites.mean(dim=k_dim, keepdim=True), elites.std(dim=k_dim, keepdim=True)
-        self.last_plan = mean.squeeze(k_dim)
-        return self.last_plan[..., 0, :]
-
-
-class _Replay:
-    """Feeds precomputed candidate actions ``(..., N, T, A)`` one time step per call."""
-
-    def __init__(self, actions: torch.Tensor):
-        self.actions, self.t = actions, 0
-
-    def __call__(self, tensordict: TensorDictBase) -> TensorDictBase:
-        tensordict.set("action", self.actions[..., self.t, :])
-        self.t += 1
-        return tensordict
+        return mean.squeeze(k_dim)

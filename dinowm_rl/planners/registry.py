@@ -1,47 +1,140 @@
-"""Planner registry: ``name -> factory(env, **planner_cfg)`` returning a TorchRL MPC planner.
+"""Planner registry: ``name -> PlannerEntry`` (options dataclass + builder).
 
-A planner maps a ``DinoWMEnv`` state tensordict to an ``"action"`` (the first action token of
-its plan), the interface of ``torchrl.modules.MPCPlannerBase``.
+Each entry's config dataclass is the one source of truth for its options and their ranges, so
+:func:`planner_config` checks a config's ``planner.*`` keys before any work starts, without an
+env; :func:`make_planner` then builds the planner for a ``DinoWMEnv``. Every planner maps a state
+tensordict to an ``"action"`` (the first action of its plan), the interface of
+``torchrl.modules.MPCPlannerBase``; entries with ``returns_plan`` are
+:class:`~dinowm_rl.planners.base.SequencePlanner`\\ s and also give whole plans.
 """
 from __future__ import annotations
 
-from torchrl.modules import CEMPlanner
+import dataclasses
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Any, Callable
+
+from torchrl.modules import CEMPlanner, MPCPlannerBase
 
 from dinowm_rl.errors import ConfigError
+from dinowm_rl.planners.cem import PlanCEMPlanner
 from dinowm_rl.registry import Registry
 
-PLANNERS: Registry = Registry("planner")
+
+def _check_int(key: str, value, low: int, high: int | None = None, high_name: str = "") -> None:
+    """``value`` must be an int in ``[low, high]`` (``high=None``: no upper bound); ``high_name``
+    names the option ``high`` comes from."""
+    upper = "inf" if high is None else f"{high_name}={high}" if high_name else str(high)
+    allowed = f"an integer in [{low}, {upper}]"
+    if isinstance(value, bool) or not isinstance(value, int) or value < low or (high is not None and value > high):
+        raise ConfigError(f"planner.{key} must be {allowed}, got {value!r}")
 
 
-def _positive_int(key: str, value) -> int:
-    if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-        raise ConfigError(f"planner.{key} must be a positive integer, got {value!r}")
-    return value
+def _check_bool(key: str, value) -> None:
+    if not isinstance(value, bool):
+        raise ConfigError(f"planner.{key} must be true or false, got {value!r}")
 
 
-def _cem_args(horizon, num_candidates, top_k, optim_steps) -> dict:
-    horizon, num_candidates = _positive_int("horizon", horizon), _positive_int("num_candidates", num_candidates)
-    top_k, optim_steps = _positive_int("top_k", top_k), _positive_int("optim_steps", optim_steps)
-    if not 2 <= top_k <= num_candidates:
-        # top_k=1 makes the elite std NaN inside CEMPlanner.
-        raise ConfigError(f"planner.top_k must be in [2, planner.num_candidates={num_candidates}], got {top_k}")
-    return dict(planning_horizon=horizon, optim_steps=optim_steps, num_candidates=num_candidates, top_k=top_k)
+@dataclass(frozen=True)
+class CEMConfig:
+    """Options of torchrl's ``CEMPlanner`` (``planner=cem``); checked on construction.
+
+    Examples:
+        >>> CEMConfig(top_k=10).top_k
+        10
+        >>> CEMConfig(top_k=1)
+        Traceback (most recent call last):
+        ...
+        dinowm_rl.errors.ConfigError: planner.top_k must be an integer in [2, planner.num_candidates=300], got 1
+    """
+
+    horizon: int = 5  # action tokens per plan
+    num_candidates: int = 300  # action sequences sampled per CEM iteration
+    top_k: int = 30  # elites refitting mean/std, in [2, num_candidates]: one elite makes the std NaN
+    optim_steps: int = 30  # CEM iterations per plan (paper: 30 for PushT, 10 for PointMaze/Wall)
+
+    def __post_init__(self):
+        _check_int("horizon", self.horizon, 1)
+        _check_int("num_candidates", self.num_candidates, 2)
+        _check_int("top_k", self.top_k, 2, self.num_candidates, "planner.num_candidates")
+        _check_int("optim_steps", self.optim_steps, 1)
 
 
-@PLANNERS.register("cem")
-def make_cem(env, horizon: int = 5, num_candidates: int = 300, top_k: int = 30, optim_steps: int = 30, **_):
-    """TorchRL's own ``CEMPlanner``, unmodified: mean 0 / std 1 start, elites' mean/std update."""
-    return CEMPlanner(env, **_cem_args(horizon, num_candidates, top_k, optim_steps))
+@dataclass(frozen=True)
+class PlanCEMConfig(CEMConfig):
+    """Options of our CEM (``planner=cem_plan``): torchrl's, plus warm starting."""
+
+    warm_start: bool = False  # start each plan's mean from the previous plan, shifted by the executed actions
+
+    def __post_init__(self):
+        super().__post_init__()
+        _check_bool("warm_start", self.warm_start)
 
 
-@PLANNERS.register("cem_plan")
-def make_cem_plan(env, horizon: int = 5, num_candidates: int = 300, top_k: int = 30, optim_steps: int = 30, **_):
-    """The same CEM keeping its whole mean plan, for ``eval.actions_per_plan > 1``."""
-    from dinowm_rl.planners.cem import PlanCEMPlanner
+@dataclass(frozen=True)
+class PlannerEntry:
+    """A registered planner: its options and how to build it."""
 
-    return PlanCEMPlanner(env, **_cem_args(horizon, num_candidates, top_k, optim_steps))
+    config: type  # the options dataclass: field names are the ``planner.*`` keys
+    build: Callable[[Any, Any], MPCPlannerBase]  # (env, validated config) -> planner
+    returns_plan: bool  # a SequencePlanner: whole plans (last_plan, plan_actions), warm starts
 
 
-def make_planner(name: str, env, **options):
-    """Build the planner registered as ``name`` for ``env``."""
-    return PLANNERS.get(name)(env, **options)
+def _torchrl_cem(env, c: CEMConfig) -> CEMPlanner:
+    """TorchRL's own ``CEMPlanner``, unmodified."""
+    return CEMPlanner(env, c.horizon, c.optim_steps, c.num_candidates, c.top_k)
+
+
+def _plan_cem(env, c: PlanCEMConfig) -> PlanCEMPlanner:
+    """The same CEM as a SequencePlanner: whole plans, optional warm start."""
+    return PlanCEMPlanner(env, c.horizon, c.optim_steps, c.num_candidates, c.top_k, warm_start=c.warm_start)
+
+
+PLANNERS: Registry[PlannerEntry] = Registry("planner")
+PLANNERS.add("cem", PlannerEntry(CEMConfig, _torchrl_cem, returns_plan=False))
+PLANNERS.add("cem_plan", PlannerEntry(PlanCEMConfig, _plan_cem, returns_plan=True))
+
+
+def planner_config(name: str, options: Mapping[str, Any]):
+    """The validated options dataclass of planner ``name``; needs no env.
+
+    Raises :class:`~dinowm_rl.errors.ConfigError` naming ``planner.<key>`` for an unknown key
+    (listing the known ones) or a value out of range; an unknown ``name`` lists the known planners.
+
+    Examples:
+        >>> planner_config("cem_plan", {"horizon": 3, "warm_start": True})
+        PlanCEMConfig(horizon=3, num_candidates=300, top_k=30, optim_steps=30, warm_start=True)
+        >>> planner_config("cem", {"warm_start": True})
+        Traceback (most recent call last):
+        ...
+        dinowm_rl.errors.ConfigError: unknown option planner.warm_start for planner=cem; known: planner.horizon, ...
+    """
+    config = PLANNERS.get(name).config
+    known = [f.name for f in dataclasses.fields(config)]
+    unknown = [key for key in options if key not in known]
+    if unknown:
+        raise ConfigError(
+            f"unknown option planner.{unknown[0]} for planner={name}; known: "
+            + ", ".join(f"planner.{key}" for key in known)
+        )
+    return config(**options)
+
+
+def make_planner(name: str, env, options: Mapping[str, Any] | None = None) -> MPCPlannerBase:
+    """Build planner ``name`` for ``env`` from ``options`` (a dict, or its validated config).
+
+    Examples:
+        >>> import torch
+        >>> from dinowm_rl import DinoWMEnv, DinoWorldModel, WorldModelConfig
+        >>> cfg = WorldModelConfig(emb_dim=8, num_patches=4, history=2, depth=1, heads=2, dim_head=4, mlp_dim=16)
+        >>> env = DinoWMEnv(DinoWorldModel(cfg).eval(), -torch.ones(10), torch.ones(10))
+        >>> type(make_planner("cem", env, {"num_candidates": 8, "top_k": 2})).__name__
+        'CEMPlanner'
+    """
+    entry = PLANNERS.get(name)
+    if type(options) is entry.config:
+        config = options
+    else:  # another planner's config is checked key by key, like a dict
+        as_dict = dataclasses.asdict(options) if dataclasses.is_dataclass(options) else options
+        config = planner_config(name, as_dict or {})
+    return entry.build(env, config)

@@ -57,11 +57,11 @@ class WindowBatcher:
 
 
 class Trainer:
-    """Fits a :class:`DinoWorldModel`; ``fit()`` returns the loss history.
+    """Fits a :class:`DinoWorldModel`; ``fit()`` returns the per-epoch log.
 
     Examples:
         >>> trainer = Trainer(model, train_batcher, val_batcher, TrainConfig(epochs=1), "ckpt", extra={})  # doctest: +SKIP
-        >>> history = trainer.fit(resume=False)  # doctest: +SKIP
+        >>> epoch_log = trainer.fit(resume=False)  # doctest: +SKIP
     """
 
     def __init__(self, model: DinoWorldModel, train: WindowBatcher, val: WindowBatcher,
@@ -75,8 +75,8 @@ class Trainer:
             weight_decay=config.weight_decay,
         )
         self.epoch, self.step_in_epoch, self.global_step = 0, 0, 0
-        self.history: list[dict] = []  # one row per epoch
-        self.steps: list[list[float]] = []  # [global_step, train loss] every step
+        self.epoch_log: list[dict] = []  # one row per epoch: losses and seconds
+        self.step_losses: list[list[float]] = []  # [global_step, train loss] every step
 
     # -- checkpoints -------------------------------------------------------------------------
     def state(self) -> dict:
@@ -84,7 +84,7 @@ class Trainer:
             "model": self.model.state_dict(),
             "optimizer": self.optimizer.state_dict(),
             "epoch": self.epoch, "step_in_epoch": self.step_in_epoch, "global_step": self.global_step,
-            "history": self.history, "steps": self.steps,
+            "epoch_log": self.epoch_log, "step_losses": self.step_losses,
             "torch_rng": torch.get_rng_state(),
             "world_model_config": self.model.config.to_dict(),
             "train_config": asdict(self.config),
@@ -104,7 +104,8 @@ class Trainer:
         self.model.load_state_dict(payload["model"])
         self.optimizer.load_state_dict(payload["optimizer"])
         self.epoch, self.step_in_epoch = payload["epoch"], payload["step_in_epoch"]
-        self.global_step, self.history, self.steps = payload["global_step"], payload["history"], payload["steps"]
+        self.global_step = payload["global_step"]
+        self.epoch_log, self.step_losses = payload["epoch_log"], payload["step_losses"]
         torch.set_rng_state(payload["torch_rng"].cpu())
         log.info("resumed from %s at epoch %d step %d", path, self.epoch, self.step_in_epoch)
         return True
@@ -153,15 +154,15 @@ class Trainer:
                 self.global_step += 1
                 loss_value = loss.item()
                 running, seen = running + loss_value, seen + 1
-                self.steps.append([self.global_step, loss_value])
+                self.step_losses.append([self.global_step, loss_value])
                 bar.set_postfix(loss=f"{running / seen:.4f}")
                 if cfg.checkpoint_every and self.global_step % cfg.checkpoint_every == 0:
                     self.save()
             val = self.validate()
-            train_loss = sum(s[1] for s in self.steps[-len(batches):]) / max(len(batches), 1)
-            self.history.append({"epoch": self.epoch + 1, "train_loss": train_loss, "seconds": time.time() - t0,
+            train_loss = sum(s[1] for s in self.step_losses[-len(batches):]) / max(len(batches), 1)
+            self.epoch_log.append({"epoch": self.epoch + 1, "train_loss": train_loss, "seconds": time.time() - t0,
                                  **{f"val_{k}": v for k, v in val.items()}})
             log.info("epoch %d: train %.5f val %.5f", self.epoch + 1, train_loss, val.get("loss", float("nan")))
             self.epoch, self.step_in_epoch = self.epoch + 1, 0
             self.save()
-        return self.history
+        return self.epoch_log

@@ -1,13 +1,15 @@
 # DINO-WM on a goal-reaching env: generate data -> encode -> train -> plan.
-# Groups: env, encoder, planner, preset (scale). `preset` comes last and overrides the others.
+# Groups: env, encoder, model, planner, preset (scale). `preset` comes last and overrides the others.
+# Every field is declared once, with its type and range, in dinowm_rl/config.py (RunConfig).
 defaults:
   - _self_
   - env: pusht
   - encoder: dinov2_vits14
+  - model: dinowm
   - planner: cem
   - preset: quick
 
-seed: 0              # every random choice (data, split, init, batches, planning, eval episodes) flows from it
+seed: 0              # data, split, init and batch order flow from it (evaluation has its own eval.seed)
 device: auto         # auto | cpu | cuda | cuda:N
 progress: true       # tqdm progress bars on long work
 out_dir: runs/${env.name}-${preset.name}-seed${seed}   # results.json, checkpoints/, video, plots
@@ -18,16 +20,6 @@ data:
   n_episodes: 200    # trajectories to collect with the env's scripted explorer
   steps: 100         # actions per trajectory
   val_fraction: 0.1  # share of trajectories held out for validation and evaluation goals
-
-model:
-  history: 3         # H, frames of context (paper: 3; Wall and deformables: 1)
-  depth: 6           # predictor transformer blocks
-  heads: 16          # attention heads
-  dim_head: 64       # width per head
-  mlp_dim: 2048      # feed-forward hidden width
-  dropout: 0.1
-  action_emb_dim: 10   # action token embedding width
-  proprio_emb_dim: 10  # proprio embedding width
 
 train:
   epochs: 100
@@ -42,12 +34,14 @@ train:
   resume: false           # continue from ${out_dir}/checkpoints/last.pt
 
 eval:
-  n_episodes: 50          # start/goal pairs from validation trajectories
+  seed: 1000              # evaluation episodes, planner samples, random baseline (tune presets on another one)
+  n_episodes: 50          # start/goal pairs
   budget: 50              # env steps per episode (2 x goal_offset); fixed, no early stop
   actions_per_plan: 1     # action tokens executed per plan before replanning
   parallel: 10            # episodes planned together in one batch
   video_episodes: 4       # episodes shown in the video
   random_baseline: true   # also run random action tokens on the same episodes
+  precision: fp32         # fp32 | bf16: the world model's arithmetic while planning (autocast)
   checkpoint: null        # world model to plan with when `train` is not a stage (null: ${out_dir}/checkpoints/last.pt)
 
 hydra:

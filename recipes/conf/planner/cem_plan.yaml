@@ -4,3 +4,4 @@ defaults:
   - cem
   - _self_
 name: cem_plan
+warm_start: false   # start each plan from the previous one, shifted by the actions executed

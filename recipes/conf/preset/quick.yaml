@@ -4,7 +4,9 @@
 # (nothing can be downloaded here), 200 x 60-step trajectories, a 2-block predictor, 4 epochs
 # at the predictor lr of the authors' code (5e-4; the paper says 5e-5),
 # CEM horizon 3 (not 5: with MPC replanning it reached the goal more often at equal cost, 0.15 vs
-# 0.05 on the same 20 episodes), 96 samples x 5 iterations in bf16, 20 evaluation episodes.
+# 0.05), 96 samples x 5 iterations in bf16, 20 evaluation episodes. Those planner settings were
+# chosen on the episodes of eval.seed=0 (the tuning set); the reported figure uses the default
+# eval.seed=1000, episodes never used for tuning.
 # results.json repeats this note.
 preset:
   name: quick
@@ -19,5 +21,5 @@ data:
   steps: 60
 model: {history: 3, depth: 2, heads: 4, dim_head: 32, mlp_dim: 256}
 train: {epochs: 4, batch_size: 32, lr_predictor: 5.0e-4, checkpoint_every: 200}
-planner: {horizon: 3, num_candidates: 96, top_k: 10, optim_steps: 5, precision: bf16}
-eval: {n_episodes: 20, budget: 50, parallel: 10, video_episodes: 4}
+planner: {horizon: 3, num_candidates: 96, top_k: 10, optim_steps: 5}
+eval: {n_episodes: 20, budget: 50, parallel: 10, video_episodes: 4, precision: bf16}

@@ -15,9 +15,10 @@ from tensordict import TensorDict, TensorDictBase
 from dinowm_rl.data.normalization import Normalizer
 from dinowm_rl.encoders.base import FrozenEncoder
 from dinowm_rl.model_env import DinoWMEnv
+from dinowm_rl.planners.base import SequencePlanner
 
 
-class RandomTokenPolicy:
+class RandomActionPolicy:
     """Baseline: action tokens from the planner's prior, N(0, 1) in normalised units (i.e. the
     dataset's action statistics), clipped to the action box. Uniform draws over the whole box
     would be far larger than any action in the data and a weaker, less informative baseline."""
@@ -33,7 +34,7 @@ class RandomTokenPolicy:
 
 
 @dataclass
-class Rollout:
+class EpisodeBatchRecord:
     """What one batch of episodes did: final env states and, if recorded, every frame."""
 
     final_states: list[np.ndarray]
@@ -41,7 +42,7 @@ class Rollout:
     final_latent_distance: list[float] = field(default_factory=list)
 
 
-class LatentMPC:
+class MPCController:
     """Runs a planner (or any ``state -> action`` policy) in closed loop on real envs.
 
     Args:
@@ -59,17 +60,19 @@ class LatentMPC:
 
     @torch.no_grad()
     def run(self, envs, observations: list[TensorDictBase], goal_pixels: np.ndarray, goal_proprio: np.ndarray,
-            budget_tokens: int, policy, record: bool = False, actions_per_plan: int = 1) -> Rollout:
+            budget_tokens: int, policy, record: bool = False, actions_per_plan: int = 1) -> EpisodeBatchRecord:
         """Act for ``budget_tokens`` tokens in each env, starting from its reset ``observations``.
 
         After each plan the first ``actions_per_plan`` tokens are executed before replanning;
         more than one needs a planner exposing ``last_plan`` (``planner=cem_plan``).
         """
-        if actions_per_plan > 1 and not hasattr(policy, "last_plan"):
+        if actions_per_plan > 1 and not isinstance(policy, SequencePlanner):
             raise ValueError(
                 f"eval.actions_per_plan={actions_per_plan} needs a planner that returns its whole plan "
                 f"(planner=cem_plan); {type(policy).__name__} returns only the first action."
             )
+        if isinstance(policy, SequencePlanner):
+            policy.reset()  # new episodes: nothing to warm-start from
         device = self.model_env.device
         n_env = len(envs)
         needs_latents = getattr(policy, "needs_latents", True)
@@ -98,11 +101,10 @@ class LatentMPC:
                 )
             else:
                 state = TensorDict({}, batch_size=[n_env])
-            first = policy(state)["action"]  # (E, A), normalised
-            if actions_per_plan > 1:
-                plan = policy.last_plan[:, :actions_per_plan]  # (E, k, A): the plan's first k tokens
+            if isinstance(policy, SequencePlanner):
+                plan = policy.plan_actions(state, actions_per_plan)  # (E, k, A): the plan's first k tokens
             else:
-                plan = first[:, None]
+                plan = policy(state)["action"][:, None]  # (E, 1, A), normalised
             for token in plan[:, : budget_tokens - executed].unbind(1):
                 token = torch.maximum(torch.minimum(token.float().cpu(), high), low)
                 raw = self.action_norm.denormalize(token.view(n_env, self.frameskip, -1))  # (E, f, a)
@@ -116,7 +118,7 @@ class LatentMPC:
                 executed += 1
             # Only the last H frames are ever needed: memory stays bounded over long budgets.
             del visual_h[:-h], proprio_h[:-h], action_h[:-h]
-        rollout = Rollout([o["state"].numpy().astype(np.float64) for o in obs], frames)
+        rollout = EpisodeBatchRecord([o["state"].numpy().astype(np.float64) for o in obs], frames)
         if needs_latents:
             final = self.model_env.make_state(visual_h[-1][:, None], proprio_h[-1][:, None], no_actions,
                                               goal_visual, goal_p)

@@ -1,0 +1,152 @@
+"""``SequencePlanner``: a TorchRL MPC planner whose primitive is a whole action sequence.
+
+TorchRL planners (``torchrl.modules.MPCPlannerBase``) answer a state with one action, the first
+of the plan they found. MPC that executes several actions per plan, and warm starts that reuse
+the previous plan, need the plan itself; a ``SequencePlanner`` implements :meth:`plan` and gets
+both, while still working wherever a TorchRL planner does (``planner(state)["action"]``).
+"""
+from __future__ import annotations
+
+import abc
+
+import torch
+from tensordict import NestedKey, TensorDictBase
+from torchrl.modules import MPCPlannerBase
+
+try:  # private in torchrl 0.15: ignore rewards after a candidate's first ``done``, as TorchRL's CEM does
+    from torchrl.modules.planners.common import _mask_post_done_reward, _planning_done_keys
+except ImportError:  # pragma: no cover - older/newer torchrl: the rewards are used as they are
+    _mask_post_done_reward = _planning_done_keys = None
+
+
+class SequencePlanner(MPCPlannerBase):
+    """An MPC planner defined by :meth:`plan` ``(state) -> (*B, horizon, A)``.
+
+    ``B`` are the state's batch dims (e.g. episodes planned together). Calling the planner
+    (TorchRL's ``forward``) plans, keeps the plan in :attr:`last_plan` and writes its first
+    action; :meth:`plan_actions` returns its first ``k`` actions for closed loops that execute
+    several per plan.
+
+    Warm start (``warm_start=True``): :meth:`initial_plan` is the previous plan shifted left by
+    the actions executed since, zero-padded at the end (zero is the cold-start mean). The planner
+    counts executed actions itself: a call executes the first action (the TorchRL contract),
+    ``plan_actions(state, k)`` executes ``k``; a caller that executes more of :attr:`last_plan`
+    says so with :meth:`advance`. :meth:`reset` (call it when new episodes start), a change of
+    batch shape, and ``state["is_init"]`` (TorchRL's ``InitTracker``, per row) start cold.
+
+    Args:
+        env: the model env to plan in (not batch-locked, e.g. :class:`~dinowm_rl.DinoWMEnv`).
+        planning_horizon: actions per plan.
+        warm_start: start each plan from the previous one (see above).
+        reward_key: where rollouts hold the reward.
+        action_key: where the planner writes its action.
+
+    Examples:
+        >>> import torch
+        >>> from dinowm_rl import DinoWMEnv, DinoWorldModel, WorldModelConfig
+        >>> class ZeroPlanner(SequencePlanner):
+        ...     def plan(self, state):
+        ...         return self.initial_plan(state)
+        >>> cfg = WorldModelConfig(emb_dim=8, num_patches=4, history=2, depth=1, heads=2, dim_head=4, mlp_dim=16)
+        >>> env = DinoWMEnv(DinoWorldModel(cfg).eval(), -torch.ones(10), torch.ones(10))
+        >>> planner = ZeroPlanner(env, planning_horizon=3)
+        >>> planner(env.reset().expand(2))["action"].shape
+        torch.Size([2, 10])
+        >>> planner.last_plan.shape, planner.plan_actions(env.reset().expand(2), 2).shape
+        (torch.Size([2, 3, 10]), torch.Size([2, 2, 10]))
+    """
+
+    def __init__(
+        self,
+        env,
+        planning_horizon: int,
+        warm_start: bool = False,
+        reward_key: NestedKey = ("next", "reward"),
+        action_key: NestedKey = "action",
+    ):
+        super().__init__(env=env, action_key=action_key)
+        self.planning_horizon = planning_horizon
+        self.warm_start = warm_start
+        self.reward_key = reward_key
+        self.last_plan: torch.Tensor | None = None  # (*B, horizon, A), the latest plan
+        self.executed = 0  # actions of last_plan executed since it was planned
+
+    @abc.abstractmethod
+    def plan(self, state: TensorDictBase) -> torch.Tensor:
+        """The action sequence ``(*state.batch_size, planning_horizon, A)`` to execute."""
+
+    def planning(self, tensordict: TensorDictBase) -> torch.Tensor:
+        """Plan (what TorchRL's ``forward`` calls): keep the plan, return its first action."""
+        self.last_plan = self.plan(tensordict)
+        self.executed = 1  # TorchRL's contract: the returned first action is executed
+        return self.last_plan[..., 0, :]
+
+    def plan_actions(self, state: TensorDictBase, k: int) -> torch.Tensor:
+        """Plan and return the first ``k`` actions ``(*B, k, A)``, all to be executed.
+
+        Examples:
+            >>> # actions = planner.plan_actions(state, 5)  # (E, 5, A); execute all five, then replan
+        """
+        if not 1 <= k <= self.planning_horizon:
+            raise ValueError(f"k must be in [1, planning_horizon={self.planning_horizon}], got {k}")
+        self.planning(state)
+        self.executed = k
+        return self.action_spec.project(self.last_plan[..., :k, :])
+
+    def advance(self, k: int) -> None:
+        """Record that ``k`` more actions of :attr:`last_plan` were executed (for warm starts).
+
+        Examples:
+            >>> # action = planner(state)["action"]  # counts as one executed action
+            >>> # ...execute last_plan[..., 1:3, :] as well, then:  planner.advance(2)
+        """
+        self.executed += k
+
+    def reset(self) -> None:
+        """Forget the previous plan: the next one starts cold (call it when new episodes start)."""
+        self.last_plan, self.executed = None, 0
+
+    def initial_plan(self, state: TensorDictBase) -> torch.Tensor:
+        """Where the search starts ``(*B, horizon, A)``: zeros, or with ``warm_start``
+        the previous plan shifted left by the executed actions and zero-padded."""
+        batch = state.batch_size
+        device = state.device if state.device is not None else self.action_spec.device
+        plan = torch.zeros(*batch, self.planning_horizon, *self.action_spec.shape,
+                           device=device, dtype=self.action_spec.dtype)
+        previous = self.last_plan
+        if not self.warm_start or previous is None or previous.shape[: len(batch)] != batch:
+            return plan
+        kept = max(self.planning_horizon - self.executed, 0)
+        plan[..., :kept, :] = previous[..., self.executed : self.executed + kept, :]
+        is_init = state.get("is_init", None)
+        if is_init is not None:  # rows that start a new episode start cold
+            plan = torch.where(is_init.reshape(*batch, 1, 1), 0.0, plan)
+        return plan
+
+    def score(self, state: TensorDictBase, actions: torch.Tensor) -> torch.Tensor:
+        """Summed reward ``(*B, N)`` of ``N`` candidate sequences ``actions`` ``(*B, N, T, A)``
+        rolled out in the model env from ``state``; rewards after a candidate's ``done`` are ignored."""
+        batch, n = state.batch_size, actions.shape[len(state.batch_size)]
+        start = state.unsqueeze(-1).expand(*batch, n).clone()  # (*B, N): one copy per candidate
+        rollout = self.env.rollout(
+            max_steps=actions.shape[len(batch) + 1], policy=_Replay(actions, self.env.action_key), auto_reset=False,
+            tensordict=start, break_when_any_done=False,
+        )
+        time_dim = len(batch) + 1
+        if _mask_post_done_reward is not None:
+            rewards = _mask_post_done_reward(rollout, self.reward_key, _planning_done_keys(self.env), time_dim=time_dim)
+        else:  # pragma: no cover
+            rewards = rollout.get(self.reward_key)
+        return rewards.sum(dim=time_dim).reshape(*batch, n)
+
+
+class _Replay:
+    """A rollout policy feeding precomputed actions ``(..., T, A)``, one step per call."""
+
+    def __init__(self, actions: torch.Tensor, action_key: NestedKey = "action"):
+        self.actions, self.action_key, self.t = actions, action_key, 0
+
+    def __call__(self, tensordict: TensorDictBase) -> TensorDictBase:
+        tensordict.set(self.action_key, self.actions[..., self.t, :])
+        self.t += 1
+        return tensordict

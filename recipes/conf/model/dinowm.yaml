@@ -1,0 +1,10 @@
+# DINO-WM: a causal ViT predictor over frozen-encoder patch latents (the paper's sizes).
+name: dinowm
+history: 3         # H, frames of context (paper: 3; Wall and deformables: 1)
+depth: 6           # predictor transformer blocks
+heads: 16          # attention heads
+dim_head: 64       # width per head
+mlp_dim: 2048      # feed-forward hidden width
+dropout: 0.1
+action_emb_dim: 10   # action token embedding width
+proprio_emb_dim: 10  # proprio embedding width

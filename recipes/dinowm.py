@@ -1,0 +1,180 @@
+"""DINO-WM on any registered env: generate data, encode it once, train the predictor, plan.
+
+    python recipes/dinowm.py env=pusht                # quick preset: a 2-core CPU in minutes
+    python recipes/dinowm.py env=point planner=cem_plan
+    python recipes/dinowm.py preset=paper             # the paper's sizes (GPU)
+    python recipes/dinowm.py stages=[evaluate]        # re-plan with the trained checkpoint
+
+Each stage does its own work and reads what earlier runs left on disk, checked:
+``generate`` -> data.dir, ``encode`` -> data.dir/latents, ``train`` -> out_dir/checkpoints,
+``evaluate`` -> out_dir/results.json + planning.gif. Outputs a stage replaces are first marked
+``*.stale.*``, so a run that fails half-way never leaves old results looking current.
+"""
+from __future__ import annotations
+
+import logging
+import sys
+import time
+from pathlib import Path
+
+import hydra
+import numpy as np
+import torch
+from omegaconf import DictConfig
+
+from dinowm_rl import DinoWMEnv, pipeline
+from dinowm_rl.config import RunConfig, resolve_device, validate_config
+from dinowm_rl.data import Normalizer
+from dinowm_rl.data.atomic import write_json_atomic
+from dinowm_rl.errors import DinoWMError
+from dinowm_rl.evaluation import plot_losses, run_protocol, write_episode_video
+from dinowm_rl.evaluation.protocol import draw_eval_episodes
+from dinowm_rl.evaluation.runner import score_start_states
+from dinowm_rl.planners import make_planner
+from dinowm_rl.evaluation.closed_loop import MPCController, RandomActionPolicy
+from dinowm_rl.runtime import malloc_tuned, reexec_with_tuned_malloc
+
+log = logging.getLogger("dinowm")
+
+
+def run(cfg: DictConfig) -> dict:
+    """Run the configured stages; returns the results (empty without the evaluate stage)."""
+    t_start = time.time()
+    logging.getLogger("torchrl").setLevel(logging.WARNING)  # its per-storage INFO lines drown the progress bars
+    settings = validate_config(cfg)  # types, ranges, unknown keys
+    device = resolve_device(settings.device)
+    pipeline.preflight(settings)  # names, options, folders, checkpoints: all before any work
+    stages, out = set(settings.stages), Path(settings.out_dir)
+    timings: dict[str, float] = {}
+
+    # The frozen encoder, built first so that bad weights fail before any generation.
+    encoder = pipeline.build_encoder(settings, device) if stages - {"generate"} else None
+    if encoder is not None:
+        log.info("encoder %s, weights %s", encoder.info.name, encoder.info.weights_id)
+
+    # 1. Offline data: scripted exploration in the real env, stored as a TorchRL memmap storage.
+    if "generate" in stages:
+        t = time.time()
+        pipeline.generate(settings)
+        timings["generate_s"] = time.time() - t
+
+    # 2. Every frame encoded once into an on-disk latent cache, tied to its dataset.
+    if "encode" in stages:
+        t = time.time()
+        pipeline.encode(settings, pipeline.open_dataset(settings), encoder)
+        timings["encode_s"] = time.time() - t
+
+    # 3. Predictor trained by teacher forcing on latent windows.
+    if "train" in stages:
+        t = time.time()
+        pipeline.mark_stale(out, pipeline.EVAL_OUTPUTS + pipeline.TRAIN_OUTPUTS)
+        dataset = pipeline.open_dataset(settings)
+        latents = pipeline.open_latents(settings, dataset, encoder)
+        splits = pipeline.split(settings, dataset.n_episodes)
+        trainer = pipeline.train_world_model(settings, dataset, latents, splits, encoder, device)
+        plot_losses(out / "losses.png", trainer.epoch_log, trainer.step_losses)
+        timings["train_s"] = time.time() - t
+
+    if "evaluate" not in stages:
+        log.info("stages %s done; no evaluate stage, so %s is left as it was", settings.stages, out / "results.json")
+        return {}
+
+    # 4. Plan with the saved world model, as a TorchRL env, on the fixed protocol.
+    t = time.time()
+    pipeline.mark_stale(out, pipeline.EVAL_OUTPUTS)
+    results = evaluate(settings, encoder, device, out)
+    timings["evaluate_s"] = time.time() - t
+    results.update({"timings": timings, "device": str(device), "malloc_tuned": malloc_tuned(),
+                    "wall_time_s": time.time() - t_start})
+    write_json_atomic(out / "results.json", results)
+    log.info("success %.3f (random %.3f, do nothing %.3f) over %d episodes; results in %s",
+             results["success_rate"], results["random_success_rate"], results["start_summary"]["success_rate"],
+             results["n_episodes"], out / "results.json")
+    return results
+
+
+def evaluate(settings: RunConfig, encoder, device, out: Path) -> dict:
+    """Planner and random baseline on the same episodes; writes planning.gif, returns results."""
+    ckpt = pipeline.checkpoint_path(settings)
+    model, payload = pipeline.load_world_model(ckpt, device, encoder=encoder)
+    action_norm, proprio_norm = (Normalizer.from_dict(payload["normalizers"][k]) for k in ("action", "proprio"))
+    fs, ev = settings.env.frameskip, settings.eval
+    probe = pipeline.make_eval_env(settings)
+    low, high = pipeline.normalized_action_bounds(probe, fs, action_norm)  # env's action box, normalised
+    model_env = DinoWMEnv(model, low, high, alpha=settings.env.alpha, precision=ev.precision, device=device)
+    # planner=cem builds torchrl.modules.CEMPlanner(model_env, ...), unmodified; other entries plug in alike.
+    planner = make_planner(settings.planner["name"], model_env, pipeline.planner_options(settings))
+    log.info("planning with %s.%s in DinoWMEnv", type(planner).__module__, type(planner).__name__)
+    mpc = MPCController(model_env, encoder, action_norm, proprio_norm, fs)
+
+    # Fixed protocol (docs/evaluation.md): goals from eval.seed, a fixed budget, no early stop.
+    dataset = pipeline.open_dataset(settings) if settings.env.goal_source == "replay" else None
+    val_episodes = pipeline.split(settings, settings.data.n_episodes).val_episodes
+    episodes = draw_eval_episodes(settings.env.goal_source, probe, ev.n_episodes, ev.seed, dataset=dataset,
+                                  val_episodes=val_episodes, goal_offset=settings.env.goal_offset)
+    budget_tokens = ev.budget // fs
+    common = dict(parallel=ev.parallel, seed=ev.seed, progress=settings.progress)
+    planned = run_protocol(mpc, lambda: pipeline.make_eval_env(settings), episodes, budget_tokens, planner,
+                           record=ev.video_episodes, desc=f"plan ({settings.planner['name']})",
+                           actions_per_plan=ev.actions_per_plan, **common)
+    random = {"success_rate": float("nan"), "episodes": []}
+    if ev.random_baseline:
+        policy = RandomActionPolicy(low, high, torch.Generator().manual_seed(ev.seed))
+        random = run_protocol(mpc, lambda: pipeline.make_eval_env(settings), episodes, budget_tokens, policy,
+                              desc="random actions", **common)
+    if planned["frames"]:
+        shown = planned["episodes"][: len(planned["frames"])]
+        write_episode_video(out / "planning.gif", planned["frames"], [episodes[s["episode"]].goal_pixels for s in shown],
+                            [f"ep{s['episode']} {'SUCCESS' if s['success'] else 'fail'}" for s in shown])
+
+    summary = lambda r: {k: v for k, v in r.items() if k not in ("episodes", "frames")}  # noqa: E731
+    data_spec = dataset.spec.to_dict() if dataset is not None else payload.get("dataset", {})
+    info = encoder.info
+    return {
+        "success_rate": planned["success_rate"],
+        "random_success_rate": random["success_rate"],
+        "do_nothing_success_rate": score_start_states(episodes, probe)["success_rate"],
+        "n_episodes": len(episodes),
+        "eval_seed": ev.seed,
+        "goal_source": settings.env.goal_source,
+        "planner_summary": summary(planned),
+        "random_summary": summary(random),
+        "start_summary": score_start_states(episodes, probe),
+        "episodes": planned["episodes"],
+        "random_episodes": random["episodes"],
+        "plan_seconds": planned["seconds"],
+        "checkpoint": str(ckpt),
+        "env": settings.env.name,
+        "encoder": info.name,
+        "encoder_weights": info.weights_id,
+        "encoder_pretrained": info.pretrained,
+        "planner": settings.planner["name"],
+        "seed": settings.seed,
+        "preset": settings.preset.name,
+        "preset_note": settings.preset.note,
+        "sizes": {"resolution": info.resolution, "patches": info.num_patches,
+                  "predictor": payload["world_model_config"], "planner": dict(settings.planner),
+                  "precision": ev.precision,
+                  # the data actually used (read from the dataset or checkpoint, not the config)
+                  "dataset_episodes": data_spec.get("n_episodes"), "dataset_steps": data_spec.get("steps"),
+                  "dataset_episodes_moving_object": dataset.meta.get("episodes_moving_object") if dataset else None,
+                  "eval_budget_env_steps": ev.budget, "goal_offset": settings.env.goal_offset},
+        "final_val_loss": payload["epoch_log"][-1]["val_loss"] if payload.get("epoch_log") else None,
+    }
+
+
+CONF = str(Path(__file__).resolve().parent / "conf")  # absolute: dinowm_pusht.py imports this module
+
+
+@hydra.main(config_path=CONF, config_name="config", version_base="1.3")
+def main(cfg: DictConfig) -> None:
+    try:
+        run(cfg)
+    except DinoWMError as err:  # user-fixable: one clear line, no traceback
+        log.error("%s", err)
+        sys.exit(2)
+
+
+if __name__ == "__main__":
+    reexec_with_tuned_malloc()  # CPU allocator setting, see dinowm_rl/runtime.py
+    main()

@@ -1,0 +1,210 @@
+"""The planner seam: SequencePlanner (plans, first actions, warm starts), our CEM, planner configs."""
+import doctest
+import importlib
+
+import pytest
+import torch
+from tensordict import TensorDict
+from tensordict.nn import TensorDictModule
+from torch import nn
+from torchrl.data import Bounded, Composite, Unbounded
+from torchrl.envs import ModelBasedEnvBase
+from torchrl.modules import CEMPlanner
+
+from dinowm_rl.errors import ConfigError, UnknownNameError
+from dinowm_rl.planners import (PLANNERS, CEMConfig, PlanCEMConfig, PlanCEMPlanner, SequencePlanner, make_planner,
+                                planner_config)
+
+
+def target(t: torch.Tensor) -> torch.Tensor:
+    """The best action at time ``t`` ``(*B, 1) -> (*B, 2)``: a different one every step."""
+    return 0.8 * torch.cat([torch.sin(t), torch.cos(t)], -1)
+
+
+class TrackTarget(nn.Module):
+    def forward(self, t, action):
+        return t + 1, -(action - target(t)).pow(2).sum(-1, keepdim=True)
+
+
+class TargetEnv(ModelBasedEnvBase):
+    """Toy model env: the state is a clock ``t``; reward ``-||action - target(t)||^2`` per step."""
+
+    def __init__(self):
+        super().__init__(TensorDictModule(TrackTarget(), ["t", "action"], ["t", "reward"]), batch_size=torch.Size([]))
+        self.observation_spec = Composite(t=Unbounded((1,)), shape=())
+        self.action_spec = Bounded(-2 * torch.ones(2), 2 * torch.ones(2), (2,))
+        self.reward_spec = Unbounded((1,))
+
+    def _reset(self, tensordict=None, **kwargs):
+        return TensorDict({"t": torch.zeros(1)}, [])
+
+
+def states(*batch, t=0.0):
+    return TensorDict({"t": torch.full((*batch, 1), t)}, list(batch))
+
+
+def cost(plan: torch.Tensor, state) -> torch.Tensor:
+    """``sum_t ||plan_t - target||^2`` per batch row: what the planners minimise."""
+    times = state["t"].unsqueeze(-2) + torch.arange(plan.shape[-2]).view(-1, 1)  # (*B, T, 1)
+    return (plan - target(times)).pow(2).sum((-1, -2))
+
+
+class RandomShooting(SequencePlanner):
+    """The seam in a few lines: the best of N Gaussian sequences around the initial plan."""
+
+    def __init__(self, env, planning_horizon, num_candidates=64, warm_start=False):
+        super().__init__(env, planning_horizon, warm_start=warm_start)
+        self.num_candidates = num_candidates
+
+    def plan(self, state):
+        k_dim = len(state.batch_size)
+        self.seen_initial = self.initial_plan(state)  # kept for the tests
+        center = self.seen_initial.unsqueeze(k_dim)  # (*B, 1, T, A)
+        candidates = self.action_spec.project(center + torch.randn(*center.shape[:k_dim], self.num_candidates,
+                                                                   *center.shape[k_dim + 1:]))
+        best = self.score(state, candidates).argmax(k_dim)  # (*B,)
+        return candidates.gather(k_dim, best[..., None, None, None].expand_as(center)).squeeze(k_dim)
+
+
+def test_sequence_planner_plans_and_acts_like_a_torchrl_planner():
+    torch.manual_seed(0)
+    planner = RandomShooting(TargetEnv(), planning_horizon=4)
+    out = planner(states(3))
+    assert planner.last_plan.shape == (3, 4, 2)
+    torch.testing.assert_close(out["action"], planner.last_plan[:, 0])
+    assert planner.executed == 1
+    # score: the summed model reward of each candidate sequence, here minus its cost
+    torch.testing.assert_close(planner.score(states(3), planner.last_plan[:, None])[:, 0],
+                               -cost(planner.last_plan, states(3)))
+
+
+def test_plan_actions_returns_the_first_k_actions_of_the_plan():
+    torch.manual_seed(0)
+    planner = RandomShooting(TargetEnv(), planning_horizon=4)
+    actions = planner.plan_actions(states(2, 3), 3)
+    assert actions.shape == (2, 3, 3, 2) and planner.executed == 3
+    torch.testing.assert_close(actions, planner.last_plan[..., :3, :])
+    with pytest.raises(ValueError, match="k must be in"):
+        planner.plan_actions(states(2), 5)
+
+
+def test_warm_start_shifts_the_previous_plan_by_the_executed_actions():
+    torch.manual_seed(0)
+    planner = RandomShooting(TargetEnv(), planning_horizon=4, warm_start=True)
+    planner.plan_actions(states(2), 3)
+    assert (planner.seen_initial == 0).all()  # the first plan starts cold
+    previous = planner.last_plan
+    planner(states(2))  # executed 3: one action and the zero padding are left
+    torch.testing.assert_close(planner.seen_initial, torch.cat([previous[:, 3:], torch.zeros(2, 3, 2)], 1))
+    previous = planner.last_plan
+    planner.advance(1)  # this call's action plus one more
+    planner(states(2))
+    torch.testing.assert_close(planner.seen_initial, torch.cat([previous[:, 2:], torch.zeros(2, 2, 2)], 1))
+
+    previous = planner.last_plan
+    is_init = TensorDict({"t": torch.zeros(2, 1), "is_init": torch.tensor([[True], [False]])}, [2])
+    planner(is_init)  # a new episode in row 0 only
+    assert (planner.seen_initial[0] == 0).all()
+    torch.testing.assert_close(planner.seen_initial[1], torch.cat([previous[1, 1:], torch.zeros(1, 2)]))
+
+    planner(states(3))  # a new batch shape starts cold
+    assert (planner.seen_initial == 0).all()
+    planner(states(3))
+    planner.reset()
+    assert planner.last_plan is None
+    planner(states(3))
+    assert (planner.seen_initial == 0).all()
+
+
+def test_without_warm_start_every_plan_starts_cold():
+    planner = RandomShooting(TargetEnv(), planning_horizon=4)
+    for _ in range(2):
+        planner(states(2))
+        assert (planner.seen_initial == 0).all()
+
+
+@pytest.mark.parametrize("batch", [(), (2, 3)])
+def test_cem_first_action_is_torchrl_cems(batch):
+    env = TargetEnv()
+    args = dict(planning_horizon=3, optim_steps=4, num_candidates=32, top_k=5)
+    state = states(*batch, t=1.0)
+    torch.manual_seed(3)
+    reference = CEMPlanner(env, **args)(state.clone())["action"]
+    torch.manual_seed(3)
+    planner = PlanCEMPlanner(env, **args)
+    torch.testing.assert_close(planner(state.clone())["action"], reference)
+    assert planner.last_plan.shape == (*batch, 3, 2)
+
+
+def test_cem_converges_to_the_target_on_the_toy_model():
+    torch.manual_seed(0)
+    planner = PlanCEMPlanner(TargetEnv(), planning_horizon=3, optim_steps=10, num_candidates=200, top_k=20)
+    state = states(4, t=2.0)
+    action = planner(state)["action"]
+    torch.testing.assert_close(action, target(state["t"]), atol=0.05, rtol=0)
+    assert (cost(planner.last_plan, state) < 0.01).all()
+
+
+def test_warm_start_lowers_the_cost_at_equal_iterations():
+    """MPC on the toy: plan with few iterations, execute one action, replan. A warm start keeps
+    refining the same sequence, so its plans cost less than cold ones with the same budget
+    (about 25% less here: the std restarts at 1 and the padded last step starts from zero)."""
+    env = TargetEnv()
+    mean_costs = {}
+    for warm in (False, True):
+        torch.manual_seed(0)
+        planner = PlanCEMPlanner(env, planning_horizon=4, optim_steps=2, num_candidates=32, top_k=4, warm_start=warm)
+        state, costs = states(16), []
+        for _ in range(8):
+            planner(state)
+            costs.append(cost(planner.last_plan, state).mean())
+            state = TensorDict({"t": state["t"] + 1}, state.batch_size)  # the first action is executed
+        mean_costs[warm] = torch.stack(costs[2:]).mean()  # once the warm start has a plan to start from
+    assert mean_costs[True] < 0.8 * mean_costs[False]
+
+
+def test_registry_entries_expose_their_config_and_whether_they_return_plans():
+    assert PLANNERS.get("cem").config is CEMConfig and not PLANNERS.get("cem").returns_plan
+    assert PLANNERS.get("cem_plan").config is PlanCEMConfig and PLANNERS.get("cem_plan").returns_plan
+    env = TargetEnv()
+    assert type(make_planner("cem", env, {"top_k": 4})) is CEMPlanner  # torchrl's class itself
+    planner = make_planner("cem_plan", env, PlanCEMConfig(horizon=2, num_candidates=8, top_k=2, warm_start=True))
+    assert isinstance(planner, SequencePlanner) and planner.warm_start
+    assert (planner.planning_horizon, planner.num_candidates, planner.top_k, planner.optim_steps) == (2, 8, 2, 30)
+    assert CEMConfig() == CEMConfig(horizon=5, num_candidates=300, top_k=30, optim_steps=30)
+    with pytest.raises(ConfigError, match="planner.warm_start"):  # cem has no warm start
+        make_planner("cem", env, PlanCEMConfig())
+
+
+@pytest.mark.parametrize(
+    "name, options, message",
+    [
+        ("cem", {"horizon": 0}, r"planner\.horizon must be an integer in \[1, inf\], got 0"),
+        ("cem", {"horizon": 2.5}, r"planner\.horizon must be an integer"),
+        ("cem", {"horizon": True}, r"planner\.horizon must be an integer"),
+        ("cem", {"num_candidates": 1}, r"planner\.num_candidates must be an integer in \[2, inf\]"),
+        ("cem", {"top_k": 1}, r"planner\.top_k must be an integer in \[2, planner\.num_candidates=300\], got 1"),
+        ("cem", {"num_candidates": 10, "top_k": 11}, r"planner\.top_k .*\[2, planner\.num_candidates=10\]"),
+        ("cem", {"optim_steps": 0}, r"planner\.optim_steps must be an integer in \[1, inf\]"),
+        ("cem_plan", {"top_k": 1}, r"planner\.top_k"),
+        ("cem_plan", {"warm_start": "yes"}, r"planner\.warm_start must be true or false, got 'yes'"),
+        ("cem", {"precision": "fp32"}, r"unknown option planner\.precision for planner=cem; known: planner\.horizon, "
+                                       r"planner\.num_candidates, planner\.top_k, planner\.optim_steps$"),
+        ("cem", {"warm_start": True}, r"unknown option planner\.warm_start"),
+    ],
+)
+def test_bad_planner_options_name_the_key_and_the_allowed_values(name, options, message):
+    with pytest.raises(ConfigError, match=message):
+        planner_config(name, options)  # no env needed
+
+
+def test_planner_config_returns_the_validated_dataclass():
+    assert planner_config("cem_plan", {"horizon": 3, "warm_start": True}) == PlanCEMConfig(horizon=3, warm_start=True)
+    with pytest.raises(UnknownNameError, match="known planners: cem, cem_plan"):
+        planner_config("mppi", {})
+
+
+@pytest.mark.parametrize("name", ["dinowm_rl.planners.base", "dinowm_rl.planners.cem", "dinowm_rl.planners.registry"])
+def test_examples_run(name):
+    result = doctest.testmod(importlib.import_module(name), optionflags=doctest.ELLIPSIS | doctest.NORMALIZE_WHITESPACE)
+    assert result.attempted > 0 and result.failed == 0
