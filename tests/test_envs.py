@@ -38,8 +38,9 @@ def test_dims_and_keys_match_specs(env):
     assert td["proprio"].shape == (env.proprio_dim,) and td["proprio"].dtype == torch.float32
     assert td["state"].shape == (env.state_dim,) and td["state"].dtype == torch.float32
     assert env.action_spec.shape == (env.action_dim,) and env.action_spec.dtype == torch.float32
-    high = env.action_spec.space.high
-    assert torch.equal(high, torch.full((env.action_dim,), env.action_max)) and torch.equal(env.action_spec.space.low, -high)
+    space = env.action_spec.space
+    assert torch.equal(space.high, torch.full((env.action_dim,), env.action_max))
+    assert torch.equal(space.low, -space.high)
 
 
 def test_reset_from_state_round_trips(env):
@@ -199,7 +200,8 @@ def test_collect_episode_matches_the_hand_written_loop_bit_for_bit(seed):
 def test_collect_episode_layout_and_start():
     env = make_env("point", render_size=8, seed=0)
     start = np.array([0.2, -0.3], dtype=np.float32)
-    episode = collect_episode(env, env.make_explorer(seed=1), steps=6, start=TensorDict({"state": torch.as_tensor(start)}, []))
+    start_td = TensorDict({"state": torch.as_tensor(start)}, [])
+    episode = collect_episode(env, env.make_explorer(seed=1), steps=6, start=start_td)
     assert episode.batch_size == (7,) and episode["step"].tolist() == list(range(7))
     np.testing.assert_array_equal(episode["state"][0].numpy(), start)
     # row t + 1 is row t moved by row t's action; the last action is padding

@@ -34,12 +34,6 @@ def test_registered():
     assert (env.action_dim, env.proprio_dim, env.state_dim) == (2, 4, 7)
 
 
-def test_eval_state_alias_matches_score(score):
-    # the static alias stays until every caller scores through the instance
-    goal, now = _state(), _state(block=(310.0, 300.0))
-    assert PushTEnv.eval_state(goal, now) == score(goal, now)
-
-
 @pytest.mark.parametrize("bad", [0, -3, 2.5, "64", True])
 def test_render_size_validated(bad):
     with pytest.raises(ValueError, match="env.render_size"):

@@ -291,8 +291,6 @@ class PushTEnv(GoalEnv):
         """
         return score_pusht(goal_state, state)
 
-    #: Deprecated alias of :func:`score_pusht`, for callers that still read it off the class.
-    eval_state = staticmethod(score_pusht)
 
     def object_moved(self, first_state, last_state, min_shift: float = 10.0, min_turn: float = 0.2) -> bool:
         """Whether the block moved (> ``min_shift`` px) or turned (> ``min_turn`` rad): data quality.
