@@ -57,7 +57,7 @@ def timed(fn, device, repeats):
 @torch.no_grad()
 def bf16_fidelity(env, state, samples: int, horizon: int, top_k: int) -> dict:
     """Same candidates rolled out in fp32 and bf16: how much do costs and elite sets differ?"""
-    transition = env.world_model[0].module
+    transition = env.transition
     actions = env.action_spec.project(torch.randn(*state.batch_size, samples, horizon, env.action_spec.shape[-1],
                                                   device=env.device))
     start = state.unsqueeze(-1).expand(*state.batch_size, samples).to_tensordict()
@@ -108,7 +108,7 @@ def main():
                            dim_head=args.dim_head, mlp_dim=args.mlp_dim)
     model = DinoWorldModel(cfg).to(device).eval()
     env = DinoWMEnv(model, -3 * torch.ones(10), 3 * torch.ones(10), precision=args.precision, device=device)
-    env.world_model[0].module.share_prefix = not args.no_shared_prefix
+    env.transition.share_prefix = not args.no_shared_prefix
     top_k = args.top_k or max(2, args.samples // 10)
     planner = CEMPlanner(env, planning_horizon=args.horizon, optim_steps=args.iterations,
                          num_candidates=args.samples, top_k=top_k)

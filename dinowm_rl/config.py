@@ -136,6 +136,7 @@ class EvalConfig(Checked):
     budget: int = field(default=50, metadata=POSITIVE)  # env steps per episode; fixed, no early stop
     actions_per_plan: int = field(default=1, metadata=POSITIVE)  # tokens executed per plan before replanning
     parallel: int = field(default=10, metadata=POSITIVE)  # episodes planned together in one batch
+    parallel_envs: bool = False  # real envs in one process each (torchrl ParallelEnv) instead of SerialEnv
     video_episodes: int = field(default=4, metadata=NON_NEGATIVE)  # episodes shown in planning.gif
     random_baseline: bool = True  # also run random action tokens on the same episodes
     precision: str = field(default="fp32", metadata=one_of("fp32", "bf16"))  # world-model arithmetic while planning
@@ -171,18 +172,12 @@ class EncoderConfig(Checked):
 
 @dataclass
 class ModelConfig(Checked):
-    """The DINO-WM predictor's sizes (the `model` group, `model=dinowm`)."""
+    """Fields every model has; the rest of the `model` group are the chosen entry's options
+    (``model=dinowm``: :class:`dinowm_rl.models.dinowm.DinoWMOptions`)."""
 
     _prefix = "model"
-    name: str = "dinowm"  # registry name
-    history: int = field(default=3, metadata=POSITIVE)  # H, frames of context
-    depth: int = field(default=6, metadata=POSITIVE)  # predictor transformer blocks
-    heads: int = field(default=16, metadata=POSITIVE)
-    dim_head: int = field(default=64, metadata=POSITIVE)
-    mlp_dim: int = field(default=2048, metadata=POSITIVE)
-    dropout: float = field(default=0.1, metadata=_check(lambda v: 0 <= v < 1, "in [0, 1)"))
-    action_emb_dim: int = field(default=10, metadata=POSITIVE)
-    proprio_emb_dim: int = field(default=10, metadata=POSITIVE)
+    name: str = "dinowm"  # registry name (dinowm_rl.models.MODELS)
+    history: int = field(default=3, metadata=POSITIVE)  # H, frames of context in every training window
 
 
 @dataclass
@@ -210,6 +205,7 @@ class RunConfig(Checked):
     preset: PresetConfig = field(default_factory=PresetConfig)
     planner: dict = field(default_factory=dict)  # name + the planner entry's own options
     env_options: dict = field(default_factory=dict)  # the env entry's constructor options
+    model_options: dict = field(default_factory=dict)  # the model entry's options (its `options` dataclass)
     encoder_options: dict = field(default_factory=dict)  # the encoder entry's extra options
 
     def check(self) -> None:
@@ -238,8 +234,8 @@ class RunConfig(Checked):
 
 
 # -- composition --------------------------------------------------------------------------------
-_SECTIONS = {"data": DataConfig, "train": TrainConfig, "eval": EvalConfig, "model": ModelConfig, "preset": PresetConfig}
-_GROUPS_WITH_OPTIONS = {"env": EnvConfig, "encoder": EncoderConfig}
+_SECTIONS = {"data": DataConfig, "train": TrainConfig, "eval": EvalConfig, "preset": PresetConfig}
+_GROUPS_WITH_OPTIONS = {"env": EnvConfig, "encoder": EncoderConfig, "model": ModelConfig}
 _IGNORED_ROOT_KEYS = {"hydra"}
 
 
@@ -262,7 +258,7 @@ def validate_config(cfg) -> RunConfig:
         tree = _plain(cfg)
     except OmegaConfBaseException as err:
         raise ConfigError(f"config cannot be resolved: {err}".splitlines()[0]) from None
-    root_fields = {f.name for f in dataclasses.fields(RunConfig)} - {"env_options", "encoder_options"}
+    root_fields = {f.name for f in dataclasses.fields(RunConfig)} - {f"{g}_options" for g in _GROUPS_WITH_OPTIONS}
     unknown = sorted(set(tree) - root_fields - _IGNORED_ROOT_KEYS)
     if unknown:
         raise ConfigError(

@@ -13,6 +13,12 @@ State (all observation keys, so TorchRL planners carry and expand them)::
 Reward is the telescoping ``d(z_t, g) - d(z_{t+1}, g)``; over a horizon it sums to
 ``d(z_0, g) - d(z_T, g)``, so maximising it (TorchRL planners maximise summed reward) ranks
 candidates by the final-step distance to the goal, which is the paper's planning cost.
+
+The parts form a ``torchrl.modules.WorldModel``: ``encode`` is the :class:`Observer` (frozen
+encoder + normalisers), ``dynamics`` is :class:`LatentTransition`, the reward head is
+:class:`GoalDistanceReward`; the env steps its ``step_module``. The closed loop talks to the
+env only through :meth:`DinoWMEnv.initial_state`, :meth:`DinoWMEnv.observe` and
+:meth:`DinoWMEnv.to_env_actions`, so it never handles patches, history slots or normalisers.
 """
 from __future__ import annotations
 
@@ -20,11 +26,13 @@ import contextlib
 
 import torch
 from tensordict import TensorDict, TensorDictBase
-from tensordict.nn import TensorDictModule, TensorDictSequential
+from tensordict.nn import TensorDictModule
 from torch import nn
 from torchrl.data import Bounded, Composite, Unbounded
 from torchrl.envs import ModelBasedEnvBase
+from torchrl.modules import WorldModel
 
+from dinowm_rl.models.observation import Observer
 from dinowm_rl.models.world_model import DinoWorldModel
 
 HISTORY_KEYS = ["visual_history", "proprio_history", "action_history", "history_len"]
@@ -77,14 +85,7 @@ class LatentTransition(nn.Module):
                     z, p = self.world_model.predict_next(visual[sel, :t], proprio[sel, :t], actions[sel, :t])
                     next_visual[sel], next_proprio[sel] = z.to(visual.dtype), p.to(proprio.dtype)
 
-        full = n >= h
-        slot = n.clamp(max=h - 1)
-        all_full, none_full = bool(full.all()), not bool(full.any())
-        out = []
-        for hist, new in ((visual, next_visual), (proprio, next_proprio), (actions, torch.zeros_like(actions[:, 0]))):
-            out.append(_push(hist, new, full, slot, all_full, none_full).reshape(*batch, *hist.shape[1:]))
-        new_len = torch.where(full, n, n + 1).reshape(*batch, 1)
-        return (*out, new_len)
+        return push_frame(visual, proprio, actions, n, next_visual, next_proprio, batch)
 
 
     @staticmethod
@@ -107,6 +108,20 @@ class LatentTransition(nn.Module):
         while shared < t - 1 and all(_slot_equal(x, dims, shared) for x in (actions, proprio, visual)):
             shared += 1
         return shared
+
+
+def push_frame(visual, proprio, actions, n, new_visual, new_proprio, batch) -> tuple[torch.Tensor, ...]:
+    """Append a frame (predicted or observed) to flat histories ``(N, H, ...)`` of ``n`` valid
+    slots; returns the histories reshaped to ``batch`` and the new ``history_len``."""
+    h = visual.shape[1]
+    full = n >= h
+    slot = n.clamp(max=h - 1)
+    all_full, none_full = bool(full.all()), not bool(full.any())
+    out = []
+    for hist, new in ((visual, new_visual), (proprio, new_proprio), (actions, torch.zeros_like(actions[:, 0]))):
+        out.append(_push(hist, new, full, slot, all_full, none_full).reshape(*batch, *hist.shape[1:]))
+    new_len = torch.where(full, n, n + 1).reshape(*batch, 1)
+    return (*out, new_len)
 
 
 def _slot_equal(hist: torch.Tensor, dims: int, slot: int) -> bool:
@@ -164,6 +179,8 @@ class DinoWMEnv(ModelBasedEnvBase):
         action_low, action_high: per-dimension bounds of a normalised action token ``(A,)``.
         alpha: weight of the proprio term in the goal distance (1 for PushT, 0 for PointMaze).
         precision: ``"fp32"`` or ``"bf16"`` (autocast) for the predictor.
+        observer: the :class:`Observer` (frozen encoder + normalisers) that turns real
+            observations into model inputs; needed by :meth:`initial_state` and :meth:`observe`.
 
     Examples:
         >>> from dinowm_rl.models import WorldModelConfig, DinoWorldModel
@@ -185,21 +202,27 @@ class DinoWMEnv(ModelBasedEnvBase):
         alpha: float = 1.0,
         precision: str = "fp32",
         device: torch.device | str = "cpu",
+        observer: Observer | None = None,
     ):
         precision_context(precision, device)  # validates the name early
-        modules = TensorDictSequential(
-            TensorDictModule(
-                LatentTransition(world_model, precision),
-                in_keys=[*HISTORY_KEYS, "action"],
-                out_keys=HISTORY_KEYS,
-            ),
-            TensorDictModule(
+        transition = LatentTransition(world_model, precision)
+        parts = WorldModel(
+            encoder=TensorDictModule(observer if observer is not None else Observer(None),
+                                     in_keys=["pixels", "proprio"], out_keys=["frame", "proprio_normalized"]),
+            dynamics=TensorDictModule(transition, in_keys=[*HISTORY_KEYS, "action"], out_keys=HISTORY_KEYS),
+            reward_head=TensorDictModule(
                 GoalDistanceReward(alpha),
                 in_keys=["visual_history", "proprio_history", "history_len", *GOAL_KEYS, "goal_distance"],
                 out_keys=["reward", "goal_distance"],
             ),
         )
-        super().__init__(modules, device=device, batch_size=torch.Size([]))
+        # WorldModelEnv would copy its specs from a real env and keep one latent key; this state is
+        # a history and the action a normalised frameskip token, so the step module drives a
+        # ModelBasedEnvBase (docs/architecture.md).
+        super().__init__(parts.step_module, device=device, batch_size=torch.Size([]))
+        self.parts = parts  # torchrl.modules.WorldModel: encode / step
+        self.transition = transition  # the dynamics (LatentTransition), e.g. to switch shared prefixes
+        self.observer = observer
         self.dino_world_model = world_model
         self.alpha = alpha
         cfg = world_model.config
@@ -260,6 +283,45 @@ class DinoWMEnv(ModelBasedEnvBase):
             batch_size=[b],
             device=self.device,
         )
+
+    # -- the closed loop's interface -------------------------------------------------------
+    def _encode(self, observations: TensorDictBase) -> tuple[torch.Tensor, torch.Tensor]:
+        if self.observer is None:
+            raise RuntimeError("DinoWMEnv needs an `observer` (encoder + normalisers) to read real observations")
+        td = self.parts.encode(observations.select("pixels", "proprio").to(self.device))
+        return td["frame"], td["proprio_normalized"]  # (B, P, E), (B, p)
+
+    @torch.no_grad()
+    def initial_state(self, observations: TensorDictBase, goal: TensorDictBase) -> TensorDict:
+        """Planning state of a new episode batch from raw ``pixels`` (B, S, S, 3) uint8 and
+        ``proprio`` (B, p) of the first frames and of the goals."""
+        visual, proprio = self._encode(observations)
+        goal_visual, goal_proprio = self._encode(goal)
+        no_actions = visual.new_zeros(visual.shape[0], 0, self.action_spec.shape[-1])
+        return self.make_state(visual[:, None], proprio[:, None], no_actions, goal_visual, goal_proprio)
+
+    @torch.no_grad()
+    def observe(self, state: TensorDictBase, action: torch.Tensor, observations: TensorDictBase) -> TensorDict:
+        """``state`` after executing ``action`` tokens (B, A) and seeing ``observations``: the
+        observed frame (not a prediction) joins the history, the oldest leaves when it is full."""
+        visual, proprio = self._encode(observations)
+        proprio_emb = self.dino_world_model.embed_proprio(proprio[:, None])[:, 0]
+        n = state["history_len"].reshape(-1).long()
+        actions = state["action_history"].clone()
+        actions[torch.arange(n.numel(), device=n.device), n - 1] = action.to(actions)
+        hist = push_frame(state["visual_history"], state["proprio_history"], actions, n, visual, proprio_emb,
+                          state.batch_size)
+        out = state.clone(recurse=False).update(dict(zip(HISTORY_KEYS, hist)))
+        out["goal_distance"] = latent_goal_distance(visual, proprio_emb, state["goal_visual"], state["goal_proprio"],
+                                                    self.alpha)
+        return out
+
+    def to_env_actions(self, tokens: torch.Tensor) -> torch.Tensor:
+        """Normalised tokens (B, A), clipped to the action box, as raw env actions (B, frameskip, a)."""
+        if self.observer is None:
+            raise RuntimeError("DinoWMEnv needs an `observer` (normalisers) to map tokens to env actions")
+        low, high = self.action_spec.space.low, self.action_spec.space.high
+        return self.observer.env_actions(torch.maximum(torch.minimum(tokens.to(low), high), low))
 
     def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
         keys = list(self.observation_spec.keys())

@@ -15,7 +15,7 @@ from pathlib import Path
 
 import torch
 
-from dinowm_rl.config import RunConfig, check_entry_options
+from dinowm_rl.config import RunConfig, TrainConfig, build_section, check_entry_options
 from dinowm_rl.data import (DatasetSpec, FrameskipWindows, Normalizer, TrajectoryDataset, build_latent_cache,
                             generate_dataset, split_episodes)
 from dinowm_rl.data.atomic import check_replaceable, mark_owned
@@ -24,9 +24,10 @@ from dinowm_rl.data.latent_cache import EncodedOnTheFly, open_latent_cache
 from dinowm_rl.encoders import ENCODERS, FrozenEncoder, make_encoder
 from dinowm_rl.envs import ENVS, make_env
 from dinowm_rl.errors import CheckpointError, ConfigError, DataError
-from dinowm_rl.models import DinoWorldModel, WorldModelConfig
+from dinowm_rl.models.observation import Observer
+from dinowm_rl.models.registry import MODELS, ModelDims
 from dinowm_rl.planners.registry import PLANNERS, planner_config
-from dinowm_rl.train import TrainConfig, Trainer, WindowBatcher, export_safetensors, load_checkpoint
+from dinowm_rl.train import Trainer, WindowBatcher, export_safetensors, load_checkpoint
 from dinowm_rl.train.checkpoint import LAST
 
 log = logging.getLogger(__name__)
@@ -44,6 +45,7 @@ def preflight(cfg: RunConfig) -> None:
     env_cls = ENVS.get(cfg.env.name)
     check_entry_options("env", env_cls.__init__, cfg.env_options, skip=("self", "render_size", "seed"))
     ENCODERS.get(cfg.encoder.name)
+    model_options(cfg)
     entry = PLANNERS.get(cfg.planner["name"])
     planner_config(cfg.planner["name"], planner_options(cfg))
     if cfg.eval.actions_per_plan > 1 and not entry.returns_plan:
@@ -69,6 +71,11 @@ def preflight(cfg: RunConfig) -> None:
         check_checkpoint_matches(checkpoint_path(cfg), cfg, for_resume=False)
 
 
+def model_options(cfg: RunConfig):
+    """The chosen model entry's options dataclass, checked (unknown keys name `model.<key>`)."""
+    return build_section(MODELS.get(cfg.model.name).options, cfg.model_options, "model")
+
+
 def planner_options(cfg: RunConfig) -> dict:
     """The planner group without its name: the chosen planner entry's own options."""
     return {k: v for k, v in cfg.planner.items() if k != "name"}
@@ -89,7 +96,7 @@ def _prepare_out_dir(out: Path) -> None:
 
 
 #: config keys a trained model depends on: a checkpoint must agree on all of them
-MODEL_KEYS = ("model", "env.name", "env.frameskip", "env_options", "encoder.name", "encoder.weights",
+MODEL_KEYS = ("model", "model_options", "env.name", "env.frameskip", "env_options", "encoder.name", "encoder.weights",
               "encoder.resolution", "encoder.mean", "encoder.std")
 #: resuming also continues the same data and batch order
 RESUME_KEYS = MODEL_KEYS + ("seed", "data.n_episodes", "data.steps", "data.val_fraction", "env.render_size",
@@ -223,51 +230,46 @@ def fit_normalizers(dataset: TrajectoryDataset, train_episodes: torch.Tensor) ->
     return Normalizer.fit(dataset.actions[action_rows]), Normalizer.fit(dataset.proprio[rows])
 
 
-# -- model --------------------------------------------------------------------------------------
-def world_model_config(cfg: RunConfig, encoder: FrozenEncoder, action_dim: int, proprio_dim: int) -> WorldModelConfig:
-    m = cfg.model
-    return WorldModelConfig(
-        emb_dim=encoder.emb_dim, num_patches=encoder.num_patches, history=m.history,
-        action_dim=cfg.env.frameskip * action_dim, proprio_dim=proprio_dim,
-        action_emb_dim=m.action_emb_dim, proprio_emb_dim=m.proprio_emb_dim, depth=m.depth, heads=m.heads,
-        dim_head=m.dim_head, mlp_dim=m.mlp_dim, dropout=m.dropout,
-    )
-
-
+# -- model ---------------------------------------------------------------------------------------
 def train_world_model(cfg: RunConfig, dataset: TrajectoryDataset, latents, splits: Splits,
                       encoder: FrozenEncoder, device) -> Trainer:
-    """Train (or resume) the predictor; checkpoints land in ``${out_dir}/checkpoints``."""
+    """Train (or resume) the configured `MODELS` entry; checkpoints land in ``${out_dir}/checkpoints``.
+
+    ``latents`` feed latent-space models; pixel-space models (``entry.inputs == "pixels"``) read
+    the dataset's frames instead, through the same frameskip windows.
+    """
     torch.manual_seed(cfg.seed)
+    entry = MODELS.get(cfg.model.name)
+    frames = latents if entry.inputs == "latents" else dataset.pixels
     action_norm, proprio_norm = fit_normalizers(dataset, splits.train_episodes)
-    action_dim, proprio_dim = dataset.actions.shape[-1], dataset.proprio.shape[-1]
-    model = DinoWorldModel(world_model_config(cfg, encoder, action_dim, proprio_dim))
-    t = cfg.train
-    tcfg = TrainConfig(epochs=t.epochs, batch_size=t.batch_size, lr_predictor=t.lr_predictor,
-                       lr_embeddings=t.lr_embeddings, weight_decay=t.weight_decay, grad_clip=t.grad_clip,
-                       max_steps_per_epoch=t.max_steps_per_epoch, val_max_batches=t.val_max_batches,
-                       checkpoint_every=t.checkpoint_every, seed=cfg.seed, device=str(device))
+    dims = ModelDims(frame_shape=tuple(frames.shape[1:]), action_dim=cfg.env.frameskip * dataset.actions.shape[-1],
+                     proprio_dim=dataset.proprio.shape[-1])
+    model = entry.build(model_options(cfg), dims, cfg.model.history)
     h, fs = cfg.model.history, cfg.env.frameskip
 
     def batcher(episodes):
         windows = FrameskipWindows(dataset.episode_starts, dataset.episode_len, episodes, h, fs)
-        return WindowBatcher(windows, latents, dataset.actions, dataset.proprio, action_norm, proprio_norm, device)
+        return WindowBatcher(windows, frames, dataset.actions, dataset.proprio, action_norm, proprio_norm, device)
 
     extra = {
         "config": dataclasses.asdict(cfg),
         "normalizers": {"action": action_norm.to_dict(), "proprio": proprio_norm.to_dict()},
         "encoder": {"name": encoder.info.name, "weights_id": encoder.info.weights_id,
                     "resolution": encoder.info.resolution},
+        "frameskip": fs,
         "dataset": {"fingerprint": dataset.fingerprint(), **dataset.spec.to_dict()},
     }
-    trainer = Trainer(model, batcher(splits.train_episodes), batcher(splits.val_episodes), tcfg,
-                      Path(cfg.out_dir) / "checkpoints", extra, progress=cfg.progress)
+    trainer = Trainer(model, entry, batcher(splits.train_episodes), batcher(splits.val_episodes), cfg.train,
+                      seed=cfg.seed, device=str(device), checkpoint_dir=Path(cfg.out_dir) / "checkpoints",
+                      extra=extra, progress=cfg.progress)
     trainer.fit(resume=cfg.train.resume)
     export_safetensors(trainer.dir, trainer.state())
     return trainer
 
 
-def load_world_model(path: str | Path, device="cpu", encoder: FrozenEncoder | None = None) -> tuple[DinoWorldModel, dict]:
-    """A trained model from ``last.pt`` on any device, plus the checkpoint's metadata.
+def load_world_model(path: str | Path, device="cpu", encoder: FrozenEncoder | None = None):
+    """A trained model from ``last.pt`` on any device, plus the checkpoint's metadata; the
+    checkpoint names its `MODELS` entry, which rebuilds it.
 
     With ``encoder``, refuse a checkpoint trained on other latents (encoder, weights or resolution).
     """
@@ -280,12 +282,23 @@ def load_world_model(path: str | Path, device="cpu", encoder: FrozenEncoder | No
                 f"checkpoint {str(path)!r} was trained on encoder latents {trained_on}, but the config gives {now}; "
                 f"set encoder.name/encoder.weights/encoder.resolution to match it."
             )
-    model = DinoWorldModel(WorldModelConfig(**payload["world_model_config"]))
+    entry = MODELS.get(payload.get("model_name", "dinowm"))
+    model = entry.from_config(payload["world_model_config"])
     try:
         model.load_state_dict(payload["model"])
     except RuntimeError as err:
         raise CheckpointError(f"checkpoint {str(path)!r} does not fit its own model config ({str(err)[:200]}).") from None
     return model.to(device).eval(), payload
+
+
+def make_model_env(payload: dict, model, encoder: FrozenEncoder | None, env, cfg: RunConfig, device):
+    """The checkpoint's model as the env planners plan in, reading ``env``'s observations."""
+    entry = MODELS.get(payload.get("model_name", "dinowm"))
+    action_norm, proprio_norm = (Normalizer.from_dict(payload["normalizers"][k]) for k in ("action", "proprio"))
+    fs = cfg.env.frameskip
+    observer = Observer(encoder if entry.inputs == "latents" else None, action_norm, proprio_norm, fs)
+    low, high = normalized_action_bounds(env, fs, action_norm)  # env's action box, normalised
+    return entry.model_env(model, observer, low, high, alpha=cfg.env.alpha, precision=cfg.eval.precision, device=device)
 
 
 def checkpoint_path(cfg: RunConfig) -> Path:
@@ -304,3 +317,14 @@ def normalized_action_bounds(env, frameskip: int, action_norm: Normalizer) -> tu
 def make_eval_env(cfg: RunConfig):
     """A fresh real env as the config describes it."""
     return make_env(cfg.env.name, render_size=cfg.env.render_size, **cfg.env_options)
+
+
+def make_eval_envs(cfg: RunConfig, n: int):
+    """``n`` real envs as one TorchRL batch: ``SerialEnv``, or ``ParallelEnv`` (one process per env,
+    for simulators whose rendering dominates) with ``eval.parallel_envs=true``."""
+    from functools import partial
+
+    from torchrl.envs import ParallelEnv, SerialEnv
+
+    factory = partial(make_env, cfg.env.name, render_size=cfg.env.render_size, **cfg.env_options)
+    return (ParallelEnv if cfg.eval.parallel_envs else SerialEnv)(n, factory)

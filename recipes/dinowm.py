@@ -18,13 +18,11 @@ import time
 from pathlib import Path
 
 import hydra
-import numpy as np
 import torch
 from omegaconf import DictConfig
 
-from dinowm_rl import DinoWMEnv, pipeline
+from dinowm_rl import pipeline
 from dinowm_rl.config import RunConfig, resolve_device, validate_config
-from dinowm_rl.data import Normalizer
 from dinowm_rl.data.atomic import write_json_atomic
 from dinowm_rl.errors import DinoWMError
 from dinowm_rl.evaluation import plot_losses, run_protocol, write_episode_video
@@ -67,9 +65,9 @@ def run(cfg: DictConfig) -> dict:
     # 3. Predictor trained by teacher forcing on latent windows.
     if "train" in stages:
         t = time.time()
-        pipeline.mark_stale(out, pipeline.EVAL_OUTPUTS + pipeline.TRAIN_OUTPUTS)
         dataset = pipeline.open_dataset(settings)
         latents = pipeline.open_latents(settings, dataset, encoder)
+        pipeline.mark_stale(out, pipeline.EVAL_OUTPUTS + pipeline.TRAIN_OUTPUTS)  # inputs checked: now replace
         splits = pipeline.split(settings, dataset.n_episodes)
         trainer = pipeline.train_world_model(settings, dataset, latents, splits, encoder, device)
         plot_losses(out / "losses.png", trainer.epoch_log, trainer.step_losses)
@@ -97,15 +95,14 @@ def evaluate(settings: RunConfig, encoder, device, out: Path) -> dict:
     """Planner and random baseline on the same episodes; writes planning.gif, returns results."""
     ckpt = pipeline.checkpoint_path(settings)
     model, payload = pipeline.load_world_model(ckpt, device, encoder=encoder)
-    action_norm, proprio_norm = (Normalizer.from_dict(payload["normalizers"][k]) for k in ("action", "proprio"))
     fs, ev = settings.env.frameskip, settings.eval
-    probe = pipeline.make_eval_env(settings)
-    low, high = pipeline.normalized_action_bounds(probe, fs, action_norm)  # env's action box, normalised
-    model_env = DinoWMEnv(model, low, high, alpha=settings.env.alpha, precision=ev.precision, device=device)
+    probe = pipeline.make_eval_env(settings)  # draws goals, scores episodes, gives the action box
+    # The model as a TorchRL env (DinoWMEnv for model=dinowm), holding the encoder and normalisers.
+    model_env = pipeline.make_model_env(payload, model, encoder, probe, settings, device)
     # planner=cem builds torchrl.modules.CEMPlanner(model_env, ...), unmodified; other entries plug in alike.
     planner = make_planner(settings.planner["name"], model_env, pipeline.planner_options(settings))
-    log.info("planning with %s.%s in DinoWMEnv", type(planner).__module__, type(planner).__name__)
-    mpc = MPCController(model_env, encoder, action_norm, proprio_norm, fs)
+    log.info("planning with %s.%s in %s", type(planner).__module__, type(planner).__name__, type(model_env).__name__)
+    mpc = MPCController(model_env)
 
     # Fixed protocol (docs/evaluation.md): goals from eval.seed, a fixed budget, no early stop.
     dataset = pipeline.open_dataset(settings) if settings.env.goal_source == "replay" else None
@@ -114,13 +111,15 @@ def evaluate(settings: RunConfig, encoder, device, out: Path) -> dict:
                                   val_episodes=val_episodes, goal_offset=settings.env.goal_offset)
     budget_tokens = ev.budget // fs
     common = dict(parallel=ev.parallel, seed=ev.seed, progress=settings.progress)
-    planned = run_protocol(mpc, lambda: pipeline.make_eval_env(settings), episodes, budget_tokens, planner,
+    make_envs = lambda n: pipeline.make_eval_envs(settings, n)  # noqa: E731
+    planned = run_protocol(mpc, make_envs, probe, episodes, budget_tokens, planner,
                            record=ev.video_episodes, desc=f"plan ({settings.planner['name']})",
                            actions_per_plan=ev.actions_per_plan, **common)
     random = {"success_rate": float("nan"), "episodes": []}
     if ev.random_baseline:
-        policy = RandomActionPolicy(low, high, torch.Generator().manual_seed(ev.seed))
-        random = run_protocol(mpc, lambda: pipeline.make_eval_env(settings), episodes, budget_tokens, policy,
+        box = model_env.action_spec.space
+        policy = RandomActionPolicy(box.low, box.high, torch.Generator().manual_seed(ev.seed))
+        random = run_protocol(mpc, make_envs, probe, episodes, budget_tokens, policy,
                               desc="random actions", **common)
     if planned["frames"]:
         shown = planned["episodes"][: len(planned["frames"])]

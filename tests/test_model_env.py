@@ -114,7 +114,7 @@ def test_shared_history_is_computed_once_and_changes_nothing(tiny_wm_config):
                            torch.randn(b, p, e), torch.randn(b, 2))
     cands = state.unsqueeze(-1).expand(b, 6).clone()  # (episodes, candidates), as CEMPlanner builds
     actions = torch.randn(b, 6, 4, 4)
-    transition = env.world_model[0].module
+    transition = env.transition
     assert LatentTransition._shared_prefix(*(cands[k] for k in ("visual_history", "proprio_history",
                                                                  "action_history", "history_len"))) == 2
     calls = []

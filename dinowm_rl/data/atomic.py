@@ -38,6 +38,12 @@ def _umask() -> int:
     return mask
 
 
+def _named(folder: Path) -> Path:
+    """``folder`` as an absolute, normalised path, so that ``.`` or ``a/..`` have a name to put
+    siblings (locks, staging folders) beside."""
+    return Path(os.path.abspath(folder))
+
+
 def publish(tmp: Path, final: Path) -> None:
     """Rename ``tmp`` onto ``final`` with the usual file mode (some writers create files as 0600)."""
     os.chmod(tmp, 0o666 & ~_umask())
@@ -92,7 +98,7 @@ def staged_directory(final: Path, kind: str, key: str) -> Iterator[Path]:
 
     ``final`` may only be replaced if it is absent, empty or one of our folders of ``kind``.
     """
-    final = Path(final)
+    final = _named(final)
     check_replaceable(final, kind, key)
     try:
         final.parent.mkdir(parents=True, exist_ok=True)
@@ -148,7 +154,7 @@ def folder_lock(folder: Path, what: str, timeout_s: float | None = None) -> Iter
     A second holder waits, logging who holds the lock; with ``timeout_s`` it gives up with a
     :class:`DataError` naming the holder. The lock dies with its process (kill -9 included).
     """
-    folder = Path(folder)
+    folder = _named(folder)
     lock_path = folder.with_name(f".{folder.name}.lock")
     try:
         lock_path.parent.mkdir(parents=True, exist_ok=True)

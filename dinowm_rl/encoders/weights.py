@@ -11,7 +11,7 @@ from pathlib import Path
 
 import torch
 
-from dinowm_rl.errors import CheckpointError, WeightsUnavailableError
+from dinowm_rl.errors import CheckpointError, WeightsUnavailableError, load_failure_reason
 
 log = logging.getLogger(__name__)
 
@@ -45,7 +45,7 @@ def load_state_dict_file(path: str | Path) -> dict[str, torch.Tensor]:
             state = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as err:  # corrupt, truncated or pickled-module files
         raise CheckpointError(
-            f"cannot read weights file {str(path)!r} ({type(err).__name__}: {err}). "
+            f"cannot read weights file {str(path)!r} ({load_failure_reason(err)}). "
             f"Expected a state dict saved with torch.save(model.state_dict()) or safetensors."
         ) from None
     for key in ("model", "state_dict", "teacher"):

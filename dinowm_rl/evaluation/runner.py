@@ -6,34 +6,39 @@ import time
 
 import numpy as np
 import torch
+from tensordict import TensorDict
 from tqdm.auto import tqdm
 
-from dinowm_rl.evaluation.protocol import EvalEpisode, reset_to
 from dinowm_rl.evaluation.closed_loop import MPCController
+from dinowm_rl.evaluation.protocol import EvalEpisode
 
 log = logging.getLogger(__name__)
 
 
-def run_protocol(mpc: MPCController, make_env, episodes: list[EvalEpisode], budget_tokens: int, policy,
+def run_protocol(mpc: MPCController, make_envs, scorer, episodes: list[EvalEpisode], budget_tokens: int, policy,
                  parallel: int, seed: int, record: int = 0, desc: str = "plan", actions_per_plan: int = 1,
                  progress: bool = True) -> dict:
     """Run ``policy`` on every episode; return per-episode scores and recorded frames.
 
-    ``record`` episodes (the first ones) keep every frame for the video.
+    ``make_envs(n)`` builds a batch of ``n`` real envs (a TorchRL ``SerialEnv`` or ``ParallelEnv``);
+    ``scorer`` is one env whose ``score`` judges success. ``record`` episodes (the first ones)
+    keep every frame for the video.
     """
     scores, frames = [], []
+    batches: dict[int, object] = {}  # one batch of real envs per chunk size
     t0 = time.time()
     for start in tqdm(range(0, len(episodes), parallel), desc=desc, unit="batch", disable=not progress):
         chunk = episodes[start : start + parallel]
         torch.manual_seed(seed * 7919 + start)  # planner sampling is reproducible per batch
-        envs = [make_env() for _ in chunk]
-        obs = [reset_to(env, ep.start_state) for env, ep in zip(envs, chunk)]
-        rollout = mpc.run(
-            envs, obs, np.stack([ep.goal_pixels for ep in chunk]), np.stack([ep.goal_proprio for ep in chunk]),
-            budget_tokens, policy, record=start < record, actions_per_plan=actions_per_plan,
-        )
+        envs = batches.get(len(chunk)) or batches.setdefault(len(chunk), make_envs(len(chunk)))
+        goal = TensorDict({"pixels": torch.as_tensor(np.stack([ep.goal_pixels for ep in chunk])),
+                           "proprio": torch.as_tensor(np.stack([ep.goal_proprio for ep in chunk]))},
+                          batch_size=[len(chunk)])
+        starts = torch.as_tensor(np.stack([ep.start_state for ep in chunk]))
+        rollout = mpc.run(envs, starts, goal, budget_tokens, policy, record=start < record,
+                          actions_per_plan=actions_per_plan)
         for i, (ep, final) in enumerate(zip(chunk, rollout.final_states)):
-            verdict = envs[i].score(ep.goal_state, final)
+            verdict = scorer.score(ep.goal_state, final)
             row = {"episode": ep.index, "source_episode": ep.source_episode, "start_row": ep.start_row,
                    **{k: (bool(v) if k == "success" else float(v)) for k, v in verdict.items()}}
             if rollout.final_latent_distance:
@@ -41,6 +46,8 @@ def run_protocol(mpc: MPCController, make_env, episodes: list[EvalEpisode], budg
             scores.append(row)
             if rollout.frames and ep.index < record:
                 frames.append(rollout.frames[i])
+    for envs in batches.values():
+        envs.close()
     elapsed = time.time() - t0
     return {**summarize(scores), "episodes": scores, "frames": frames, "seconds": elapsed}
 

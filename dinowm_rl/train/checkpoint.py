@@ -13,7 +13,8 @@ from pathlib import Path
 
 import torch
 
-from dinowm_rl.errors import CheckpointError
+from dinowm_rl.data.atomic import publish
+from dinowm_rl.errors import CheckpointError, load_failure_reason
 
 LAST = "last.pt"
 
@@ -23,7 +24,7 @@ def save_checkpoint(path: Path, payload: dict) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
     torch.save(payload, tmp)
-    os.replace(tmp, path)
+    publish(tmp, path)
 
 
 def load_checkpoint(path: Path, map_location: str | torch.device = "cpu") -> dict:
@@ -36,7 +37,7 @@ def load_checkpoint(path: Path, map_location: str | torch.device = "cpu") -> dic
         payload = torch.load(path, map_location=map_location, weights_only=True)
     except Exception as err:
         raise CheckpointError(
-            f"checkpoint {str(path)!r} is unreadable or truncated ({type(err).__name__}: {str(err)[:200]}); "
+            f"checkpoint {str(path)!r} is unreadable or truncated ({load_failure_reason(err)}); "
             f"delete it and train again (or resume from an earlier copy)."
         ) from None
     for key in ("model", "config", "world_model_config"):
@@ -53,9 +54,9 @@ def export_safetensors(folder: Path, payload: dict) -> Path:
     target = folder / "world_model.safetensors"
     tmp = folder / f".world_model.safetensors.tmp-{os.getpid()}"
     save_file({k: v.contiguous() for k, v in payload["model"].items()}, str(tmp))
-    os.replace(tmp, target)
+    publish(tmp, target)  # safetensors creates its files 0600; give them the umask's mode like the rest
     meta = {k: payload[k] for k in ("world_model_config", "normalizers", "encoder", "config") if k in payload}
     tmp_json = folder / f".world_model.json.tmp-{os.getpid()}"
     tmp_json.write_text(json.dumps(meta, indent=2, sort_keys=True))
-    os.replace(tmp_json, folder / "world_model.json")
+    publish(tmp_json, folder / "world_model.json")
     return target

@@ -1,7 +1,9 @@
-"""Teacher-forced predictor training on cached latents, with per-epoch validation and resume.
+"""World-model training on frameskip windows, with per-epoch validation and resume.
 
 Batches of windows are gathered straight from the latent cache (no image decoding, no encoder
-forward); action tokens and proprio are normalised with statistics fitted on training episodes.
+forward) or the dataset's pixels, as TensorDicts; action tokens and proprio are normalised with
+statistics fitted on training episodes. The model's own `MODELS` entry supplies the loss and
+the optimiser's parameter groups.
 A checkpoint is written after every epoch and every ``checkpoint_every`` steps, so a crash loses
 at most that much work; ``resume`` continues from ``last.pt`` with the same batch order.
 """
@@ -9,71 +11,63 @@ from __future__ import annotations
 
 import logging
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict
 from pathlib import Path
 
 import torch
+from tensordict import TensorDict
+from torch import nn
 from tqdm.auto import tqdm
 
-from dinowm_rl.data.latent_cache import LatentCache
 from dinowm_rl.data.normalization import Normalizer
 from dinowm_rl.data.windows import FrameskipWindows
-from dinowm_rl.models.world_model import DinoWorldModel
+from dinowm_rl.config import TrainConfig
+from dinowm_rl.models.registry import ModelEntry
 from dinowm_rl.train.checkpoint import LAST, load_checkpoint, save_checkpoint
 
 log = logging.getLogger(__name__)
 
 
-@dataclass
-class TrainConfig:
-    epochs: int = 100
-    batch_size: int = 32
-    lr_predictor: float = 5e-5
-    lr_embeddings: float = 5e-4  # action and proprio encoders
-    weight_decay: float = 0.01
-    grad_clip: float = 1.0  # 0 disables
-    max_steps_per_epoch: int = 0  # 0 = every window once per epoch
-    val_max_batches: int = 0  # 0 = the whole validation split
-    checkpoint_every: int = 500  # steps; 0 = only at epoch ends
-    seed: int = 0
-    device: str = "cpu"
-
-
 class WindowBatcher:
-    """Turns window starts into model inputs ``(visual, proprio, action)`` on a device."""
+    """Turns window starts into batch TensorDicts ``(B,)`` on a device (see :mod:`dinowm_rl.models.registry`).
 
-    def __init__(self, windows: FrameskipWindows, latents: LatentCache, actions: torch.Tensor,
+    ``frames`` come from ``frames`` indexed by dataset row: a latent cache (``(B, H+1, P, E)``)
+    or the dataset's pixels (``(B, H+1, S, S, 3)``) for pixel-space models.
+    """
+
+    def __init__(self, windows: FrameskipWindows, frames, actions: torch.Tensor,
                  proprio: torch.Tensor, action_norm: Normalizer, proprio_norm: Normalizer, device):
-        self.windows, self.latents, self.device = windows, latents, device
+        self.windows, self.frames, self.device = windows, frames, device
         self.actions = action_norm.normalize(actions.float())  # (N, a), in RAM: small
         self.proprio = proprio_norm.normalize(proprio.float())  # (N, p)
 
-    def __call__(self, starts: torch.Tensor):
-        frames = self.windows.frame_rows(starts)  # (B, H+1)
-        visual = self.latents[frames]  # (B, H+1, P, E)
-        proprio = self.proprio[frames]  # (B, H+1, p)
-        action = self.actions[self.windows.action_rows(starts)].flatten(-2)  # (B, H, f*a)
-        return visual.to(self.device), proprio.to(self.device), action.to(self.device)
+    def __call__(self, starts: torch.Tensor) -> TensorDict:
+        rows = self.windows.frame_rows(starts)  # (B, H+1)
+        batch = TensorDict({
+            "frames": self.frames[rows],  # (B, H+1, P, E) latents or (B, H+1, S, S, 3) pixels
+            "proprio": self.proprio[rows],  # (B, H+1, p)
+            "action": self.actions[self.windows.action_rows(starts)].flatten(-2),  # (B, H, f*a)
+        }, batch_size=[len(starts)])
+        return batch.to(self.device)
 
 
 class Trainer:
-    """Fits a :class:`DinoWorldModel`; ``fit()`` returns the per-epoch log.
+    """Fits any `MODELS` entry's module through the entry's ``loss`` and ``param_groups``;
+    ``fit()`` returns the per-epoch log. It knows nothing else about the model.
 
     Examples:
-        >>> trainer = Trainer(model, train_batcher, val_batcher, TrainConfig(epochs=1), "ckpt", extra={})  # doctest: +SKIP
+        >>> trainer = Trainer(model, MODELS.get("dinowm"), train_batcher, val_batcher,
+        ...                   TrainConfig(epochs=1), seed=0, device="cpu", checkpoint_dir="ckpt", extra={})  # doctest: +SKIP
         >>> epoch_log = trainer.fit(resume=False)  # doctest: +SKIP
     """
 
-    def __init__(self, model: DinoWorldModel, train: WindowBatcher, val: WindowBatcher,
-                 config: TrainConfig, checkpoint_dir: str | Path, extra: dict, progress: bool = True):
-        self.model, self.train_batches, self.val_batches = model.to(config.device), train, val
-        self.config, self.dir, self.extra, self.progress = config, Path(checkpoint_dir), extra, progress
-        embeddings = [*model.action_encoder.parameters(), *model.proprio_encoder.parameters()]
-        self.optimizer = torch.optim.AdamW(
-            [{"params": model.predictor.parameters(), "lr": config.lr_predictor},
-             {"params": embeddings, "lr": config.lr_embeddings}],
-            weight_decay=config.weight_decay,
-        )
+    def __init__(self, model: nn.Module, entry: ModelEntry, train: WindowBatcher, val: WindowBatcher,
+                 config: TrainConfig, seed: int, device: str | torch.device, checkpoint_dir: str | Path,
+                 extra: dict, progress: bool = True):
+        self.model, self.entry, self.train_batches, self.val_batches = model.to(device), entry, train, val
+        self.config, self.seed, self.device = config, seed, device
+        self.dir, self.extra, self.progress = Path(checkpoint_dir), extra, progress
+        self.optimizer = torch.optim.AdamW(entry.param_groups(model, config), weight_decay=config.weight_decay)
         self.epoch, self.step_in_epoch, self.global_step = 0, 0, 0
         self.epoch_log: list[dict] = []  # one row per epoch: losses and seconds
         self.step_losses: list[list[float]] = []  # [global_step, train loss] every step
@@ -86,7 +80,8 @@ class Trainer:
             "epoch": self.epoch, "step_in_epoch": self.step_in_epoch, "global_step": self.global_step,
             "epoch_log": self.epoch_log, "step_losses": self.step_losses,
             "torch_rng": torch.get_rng_state(),
-            "world_model_config": self.model.config.to_dict(),
+            "model_name": self.entry.name,
+            "world_model_config": self.entry.config_of(self.model),
             "train_config": asdict(self.config),
             **self.extra,
         }
@@ -100,7 +95,7 @@ class Trainer:
         path = self.dir / LAST
         if not path.exists():
             return False
-        payload = load_checkpoint(path, map_location=self.config.device)
+        payload = load_checkpoint(path, map_location=self.device)
         self.model.load_state_dict(payload["model"])
         self.optimizer.load_state_dict(payload["optimizer"])
         self.epoch, self.step_in_epoch = payload["epoch"], payload["step_in_epoch"]
@@ -112,7 +107,7 @@ class Trainer:
 
     # -- loops -------------------------------------------------------------------------------
     def _epoch_order(self) -> list[torch.Tensor]:
-        g = torch.Generator().manual_seed(self.config.seed * 100_003 + self.epoch)
+        g = torch.Generator().manual_seed(self.seed * 100_003 + self.epoch)
         batches = list(self.train_batches.windows.batches(self.config.batch_size, generator=g))
         if self.config.max_steps_per_epoch:
             batches = batches[: self.config.max_steps_per_epoch]
@@ -126,7 +121,7 @@ class Trainer:
         for i, starts in enumerate(self.val_batches.windows.batches(self.config.batch_size, shuffle=False)):
             if self.config.val_max_batches and i >= self.config.val_max_batches:
                 break
-            losses = self.model.loss(*self.val_batches(starts))
+            losses = self.entry.loss(self.model, self.val_batches(starts))
             for k, v in losses.items():
                 totals[k] = totals.get(k, 0.0) + float(v) * len(starts)
             n += len(starts)
@@ -144,7 +139,7 @@ class Trainer:
             bar = tqdm(batches[self.step_in_epoch :], desc=f"train epoch {self.epoch + 1}/{cfg.epochs}",
                        disable=not self.progress, unit="step")
             for starts in bar:
-                loss = self.model.loss(*self.train_batches(starts))["loss"]
+                loss = self.entry.loss(self.model, self.train_batches(starts))["loss"]
                 self.optimizer.zero_grad(set_to_none=True)
                 loss.backward()
                 if cfg.grad_clip:
