@@ -44,7 +44,7 @@ def preflight(cfg: RunConfig) -> None:
     """Every check that needs no data: names, options, folders, checkpoints. Raises user errors."""
     env_cls = ENVS.get(cfg.env.name)
     check_entry_options("env", env_cls.__init__, cfg.env_options, skip=("self", "render_size", "seed"))
-    ENCODERS.get(cfg.encoder.name)
+    check_entry_options("encoder", ENCODERS.get(cfg.encoder.name), cfg.encoder_options)
     model_options(cfg)
     entry = PLANNERS.get(cfg.planner["name"])
     planner_config(cfg.planner["name"], planner_options(cfg))
@@ -186,14 +186,8 @@ def open_dataset(cfg: RunConfig) -> TrajectoryDataset:
 
 def build_encoder(cfg: RunConfig, device: torch.device | str = "cpu") -> FrozenEncoder:
     e = cfg.encoder
-    try:
-        encoder = make_encoder(e.name, resolution=e.resolution, weights=str(e.weights), seed=cfg.seed,
-                               mean=tuple(e.mean), std=tuple(e.std), **cfg.encoder_options)
-    except TypeError as err:  # an option the encoder's factory does not take
-        if "unexpected keyword" not in str(err):
-            raise
-        key = str(err).rsplit("'", 2)[-2] if "'" in str(err) else "?"
-        raise ConfigError(f"unknown config key 'encoder.{key}'; encoder {e.name!r} does not take it.") from None
+    encoder = make_encoder(e.name, resolution=e.resolution, weights=str(e.weights), seed=cfg.seed,
+                           mean=tuple(e.mean), std=tuple(e.std), **cfg.encoder_options)
     return encoder.to(device)
 
 

@@ -114,12 +114,14 @@ class DinoV2PatchEncoder(FrozenEncoder):
 
 
 @ENCODERS.register("dinov2_vits14")
-def dinov2_vits14(**options) -> DinoV2PatchEncoder:
+def dinov2_vits14(resolution: int = 196, weights: str = HUB, seed: int = 0, mean: tuple = (0.5, 0.5, 0.5),
+                  std: tuple = (0.5, 0.5, 0.5)) -> DinoV2PatchEncoder:
     """DINOv2 ViT-S/14 patch tokens (384-d), the paper's encoder."""
-    return DinoV2PatchEncoder.build("dinov2_vits14", **options)
+    return DinoV2PatchEncoder.build("dinov2_vits14", resolution, weights, seed, mean, std)
 
 
 @ENCODERS.register("dinov2_vitb14")
-def dinov2_vitb14(**options) -> DinoV2PatchEncoder:
+def dinov2_vitb14(resolution: int = 196, weights: str = HUB, seed: int = 0, mean: tuple = (0.5, 0.5, 0.5),
+                  std: tuple = (0.5, 0.5, 0.5)) -> DinoV2PatchEncoder:
     """DINOv2 ViT-B/14 patch tokens (768-d)."""
-    return DinoV2PatchEncoder.build("dinov2_vitb14", **options)
+    return DinoV2PatchEncoder.build("dinov2_vitb14", resolution, weights, seed, mean, std)

@@ -1,0 +1,116 @@
+"""Each seam exercised through the real recipe by a second, tiny implementation:
+a toy env (`point`), a toy model (`toy_mean_latent`), a toy planner, and a config error per group."""
+import importlib.util
+import json
+from pathlib import Path
+
+import pytest
+import torch
+
+import toy_model  # noqa: F401  (registers the toy model in MODELS)
+from dinowm_rl.errors import ConfigError
+from dinowm_rl.planners.base import SequencePlanner
+from dinowm_rl.planners.registry import PLANNERS, PlannerEntry
+from helpers import TINY, tiny_config
+
+RECIPE = Path(__file__).resolve().parents[1] / "recipes" / "dinowm.py"
+
+
+def _recipe():
+    spec = importlib.util.spec_from_file_location("dinowm_recipe", RECIPE)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+class RandomShooting(SequencePlanner):
+    """Toy planner: the best of ``samples`` random plans, by the model env's summed reward."""
+
+    def __init__(self, env, horizon: int, samples: int):
+        super().__init__(env, horizon)
+        self.samples = samples
+
+    def plan(self, state):
+        batch, a = state.batch_size, self.action_spec.shape[-1]
+        actions = self.env.action_spec.project(torch.randn(*batch, self.samples, self.planning_horizon, a))
+        best = self.score(state, actions).argmax(-1)  # (*B,)
+        return actions[torch.arange(batch.numel()).view(batch), best]
+
+
+if "toy_shooting" not in PLANNERS:
+    from dataclasses import dataclass
+
+    @dataclass(frozen=True)
+    class ShootingConfig:
+        horizon: int = 2
+        samples: int = 16
+
+    PLANNERS.add("toy_shooting", PlannerEntry(ShootingConfig, lambda env, c: RandomShooting(env, c.horizon, c.samples),
+                                              returns_plan=True))
+
+
+@pytest.fixture
+def extra_conf(tmp_path):
+    """A config folder on Hydra's search path with the toy model's and planner's group files."""
+    root = tmp_path / "conf_extra"
+    (root / "model").mkdir(parents=True)
+    (root / "planner").mkdir()
+    (root / "model" / "toy_mean_latent.yaml").write_text("name: toy_mean_latent\nhistory: 2\nwidth: 16\n")
+    (root / "planner" / "toy_shooting.yaml").write_text("name: toy_shooting\nhorizon: 2\nsamples: 16\n")
+    return f"hydra.searchpath=[file://{root}]"
+
+
+def test_toy_env_collects_trains_and_plans_through_the_recipe(tmp_path):
+    results = _recipe().run(tiny_config(tmp_path, "env=point", "eval.video_episodes=0"))
+    assert results["env"] == "point" and results["goal_source"] == "random" and results["n_episodes"] == 2
+    assert 0.0 <= results["success_rate"] <= 1.0 and "do_nothing_success_rate" in results
+    assert all(ep["source_episode"] == -1 and "pos_dist" in ep for ep in results["episodes"])
+    saved = json.loads((tmp_path / "run" / "results.json").read_text())
+    assert saved["sizes"]["dataset_episodes"] == 6
+
+
+def test_toy_model_trains_through_the_trainer_and_plans_through_the_closed_loop(tmp_path, extra_conf):
+    dinowm_sizes = [o for o in TINY if o.startswith("model.")]
+    overrides = [extra_conf, "model=toy_mean_latent", "eval.video_episodes=0",
+                 *(f"~model.{k}" for k in ("depth", "heads", "dim_head", "mlp_dim"))]
+    cfg = tiny_config(tmp_path, *overrides)
+    assert not any(o in overrides for o in dinowm_sizes)
+    results = _recipe().run(cfg)
+    payload = torch.load(tmp_path / "run" / "checkpoints" / "last.pt", weights_only=True)
+    assert payload["model_name"] == "toy_mean_latent" and payload["world_model_config"]["width"] == 16
+    assert results["n_episodes"] == 2 and all("final_latent_distance" in ep for ep in results["episodes"])
+    # the checkpoint alone rebuilds the toy model for planning (stages=[evaluate])
+    again = _recipe().run(tiny_config(tmp_path, *overrides, "stages=[evaluate]"))
+    assert again["episodes"] == results["episodes"]
+
+
+def test_toy_planner_plans_through_the_recipe(tmp_path, extra_conf):
+    results = _recipe().run(tiny_config(tmp_path, extra_conf, "planner=toy_shooting", "eval.actions_per_plan=2",
+                                        "eval.video_episodes=0", "eval.random_baseline=false",
+                                        *(f"~planner.{k}" for k in ("num_candidates", "top_k", "optim_steps"))))
+    assert results["planner"] == "toy_shooting" and results["n_episodes"] == 2
+
+
+@pytest.mark.parametrize("override, key", [
+    ("+env.bogus=1", "env.bogus"),
+    ("+encoder.bogus=1", "encoder.bogus"),
+    ("+model.bogus=1", "model.bogus"),
+    ("+planner.bogus=1", "planner.bogus"),
+    ("+preset.bogus=1", "preset.bogus"),
+    ("env.frameskip=0", "env.frameskip"),
+    ("encoder.batch_size=0", "encoder.batch_size"),
+    ("model.depth=0", "model.depth"),
+    ("planner.num_candidates=0", "planner.num_candidates"),
+    ("env=point", None),  # sanity: a valid group change passes validation
+])
+def test_a_config_error_per_group_names_its_key(tmp_path, override, key):
+    from dinowm_rl import pipeline
+    from dinowm_rl.config import validate_config
+
+    cfg = tiny_config(tmp_path, override)
+    if key is None:
+        pipeline.preflight(validate_config(cfg))
+        return
+    with pytest.raises(ConfigError, match=key.replace(".", r"\.")):
+        pipeline.preflight(validate_config(cfg))
+    assert not (tmp_path / "data").exists()  # nothing was generated before the check
