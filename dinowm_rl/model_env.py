@@ -60,7 +60,6 @@ class LatentTransition(nn.Module):
     def forward(self, visual, proprio, actions, history_len, action):
         shared = self._shared_prefix(visual, proprio, actions, history_len) if self.share_prefix else 0
         batch = history_len.shape[:-1]
-        h = visual.shape[-3]
         visual = visual.reshape(-1, *visual.shape[-3:])  # (N, H, P, E)
         proprio = proprio.reshape(-1, *proprio.shape[-2:])  # (N, H, p_e)
         actions = actions.reshape(-1, *actions.shape[-2:]).clone()  # (N, H, A)

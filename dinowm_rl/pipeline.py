@@ -15,7 +15,7 @@ from pathlib import Path
 
 import torch
 
-from dinowm_rl.config import RunConfig, TrainConfig, build_section, check_entry_options
+from dinowm_rl.config import RunConfig, build_section, check_entry_options
 from dinowm_rl.data import (DatasetSpec, FrameskipWindows, Normalizer, TrajectoryDataset, build_latent_cache,
                             generate_dataset, split_episodes)
 from dinowm_rl.data.atomic import check_replaceable, mark_owned

@@ -38,3 +38,16 @@ def train_tiny(settings, device="cpu"):
     latents = pipeline.open_latents(settings, dataset, encoder)
     splits = pipeline.split(settings, dataset.n_episodes)
     return pipeline.train_world_model(settings, dataset, latents, splits, encoder, device)
+
+
+RECIPES = Path(__file__).resolve().parents[1] / "recipes"
+
+
+def load_recipe(name: str = "dinowm_pusht"):
+    """``recipes/<name>.py`` as a module (recipes are scripts, not a package)."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location(f"recipe_{name}", RECIPES / f"{name}.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module

@@ -1,21 +1,17 @@
 """End to end on tiny sizes: generate, encode, train, plan with torchrl's CEMPlanner, write outputs."""
-import importlib.util
 import json
 from pathlib import Path
 
 import pytest
 
 from dinowm_rl.errors import ConfigError
-from helpers import tiny_config
+from helpers import load_recipe, tiny_config
 
 RECIPE = Path(__file__).resolve().parents[1] / "recipes" / "dinowm_pusht.py"
 
 
 def _recipe():
-    spec = importlib.util.spec_from_file_location("dinowm_pusht", RECIPE)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return load_recipe("dinowm_pusht")
 
 
 def test_end_to_end_smoke_and_same_seed_same_results(tmp_path):

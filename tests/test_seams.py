@@ -1,8 +1,6 @@
 """Each seam exercised through the real recipe by a second, tiny implementation:
 a toy env (`point`), a toy model (`toy_mean_latent`), a toy planner, and a config error per group."""
-import importlib.util
 import json
-from pathlib import Path
 
 import pytest
 import torch
@@ -11,16 +9,12 @@ import toy_model  # noqa: F401  (registers the toy model in MODELS)
 from dinowm_rl.errors import ConfigError
 from dinowm_rl.planners.base import SequencePlanner
 from dinowm_rl.planners.registry import PLANNERS, PlannerEntry
-from helpers import TINY, tiny_config
+from helpers import TINY, load_recipe, tiny_config
 
-RECIPE = Path(__file__).resolve().parents[1] / "recipes" / "dinowm.py"
 
 
 def _recipe():
-    spec = importlib.util.spec_from_file_location("dinowm_recipe", RECIPE)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return load_recipe("dinowm")
 
 
 class RandomShooting(SequencePlanner):

@@ -112,7 +112,7 @@ class TrajectoryDataset:
     def __init__(self, path: str | Path):
         self.path = Path(path)
         meta = read_complete_marker(self.path)
-        regenerate = (f"Delete the folder and generate it again (stage `generate`), or point `data.dir` elsewhere.")
+        regenerate = "Delete the folder and generate it again (stage `generate`), or point `data.dir` elsewhere."
         if meta is None:
             hint = (
                 "it was never generated or its generation was interrupted"
