@@ -27,17 +27,17 @@ STAGES = ("generate", "encode", "train", "evaluate")
 
 
 # -- field checks -------------------------------------------------------------------------------
-def _check(predicate, allowed: str) -> dict:
+def check_that(predicate, allowed: str) -> dict:
     return {"check": predicate, "allowed": allowed}
 
 
-POSITIVE = _check(lambda v: v > 0, "> 0")
-NON_NEGATIVE = _check(lambda v: v >= 0, ">= 0")
-FRACTION = _check(lambda v: 0 < v < 1, "strictly between 0 and 1")
+POSITIVE = check_that(lambda v: v > 0, "> 0")
+NON_NEGATIVE = check_that(lambda v: v >= 0, ">= 0")
+FRACTION = check_that(lambda v: 0 < v < 1, "strictly between 0 and 1")
 
 
 def one_of(*choices) -> dict:
-    return _check(lambda v: v in choices, "one of " + ", ".join(map(str, choices)))
+    return check_that(lambda v: v in choices, "one of " + ", ".join(map(str, choices)))
 
 
 def _type_ok(value, annotation) -> bool:
@@ -108,7 +108,7 @@ def build_section(cls, node: dict | None, prefix: str):
 class DataConfig(Checked):
     _prefix = "data"
     dir: str = "data"  # dataset folder (TorchRL memmap storage + latents/); reused when its spec matches
-    n_episodes: int = field(default=200, metadata=_check(lambda v: v >= 2, ">= 2 (train and validation need one each)"))
+    n_episodes: int = field(default=200, metadata=check_that(lambda v: v >= 2, ">= 2 (train and validation need one each)"))
     steps: int = field(default=100, metadata=POSITIVE)  # actions per trajectory (frames = steps + 1)
     val_fraction: float = field(default=0.1, metadata=FRACTION)  # held-out trajectories (validation, eval goals)
 
@@ -286,7 +286,7 @@ def check_entry_options(group: str, entry, options: dict, skip: tuple[str, ...] 
     except (TypeError, ValueError):  # pragma: no cover - builtins
         return
     # **kwargs of an entry (e.g. an env's, forwarded to EnvBase) are not config options
-    known = [n for n, p in params.items() if p.kind is not p.VAR_POSITIONAL and n not in skip]
+    known = [n for n, p in params.items() if p.kind not in (p.VAR_POSITIONAL, p.VAR_KEYWORD) and n not in skip]
     unknown = sorted(set(options) - set(known))
     if unknown:
         raise ConfigError(

@@ -45,7 +45,7 @@ def precision_context(precision: str, device: torch.device):
         return contextlib.nullcontext()
     if precision == "bf16":
         return torch.autocast(device_type=torch.device(device).type, dtype=torch.bfloat16)
-    raise ValueError(f"planner.precision must be 'fp32' or 'bf16', got {precision!r}")
+    raise ValueError(f"eval.precision must be 'fp32' or 'bf16', got {precision!r}")
 
 
 class LatentTransition(nn.Module):

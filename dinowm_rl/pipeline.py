@@ -32,6 +32,7 @@ from dinowm_rl.train.checkpoint import LAST
 
 log = logging.getLogger(__name__)
 RUN_KIND = "run"
+ENCODER_COMMON = ("resolution", "weights", "seed", "mean", "std")  # EncoderConfig fields every factory takes
 #: what Hydra writes into ``out_dir`` before our code runs (not foreign files)
 HYDRA_FILES = ("hydra", "dinowm_pusht.log", "dinowm.log")
 #: outputs of the evaluate stage; a run that may replace them first marks the old ones stale
@@ -44,7 +45,11 @@ def preflight(cfg: RunConfig) -> None:
     """Every check that needs no data: names, options, folders, checkpoints. Raises user errors."""
     env_cls = ENVS.get(cfg.env.name)
     check_entry_options("env", env_cls.__init__, cfg.env_options, skip=("self", "render_size", "seed"))
-    check_entry_options("encoder", ENCODERS.get(cfg.encoder.name), cfg.encoder_options)
+    try:  # option values: the env's constructor checks them (cheap: no episode is run)
+        make_eval_env(cfg).close()
+    except (ValueError, TypeError) as err:
+        raise ConfigError(f"env={cfg.env.name}: {err}") from None
+    check_entry_options("encoder", ENCODERS.get(cfg.encoder.name), cfg.encoder_options, skip=ENCODER_COMMON)
     model_options(cfg)
     entry = PLANNERS.get(cfg.planner["name"])
     planner_config(cfg.planner["name"], planner_options(cfg))
@@ -54,10 +59,14 @@ def preflight(cfg: RunConfig) -> None:
             f"plan; planner={cfg.planner['name']} returns only the first action (torchrl's CEMPlanner). Use "
             f"planner=cem_plan (the same CEM, keeping its plan)."
         )
-    _prepare_out_dir(Path(cfg.out_dir))
-    data_dir = Path(cfg.data.dir)
+    # Folders: every read-only check first, so that a refused run creates nothing.
+    out, data_dir = Path(cfg.out_dir), Path(cfg.data.dir)
+    check_replaceable(out, RUN_KIND, "out_dir", ignore=HYDRA_FILES)
     check_replaceable(data_dir, DATASET_KIND, "data.dir")
-    _creatable(data_dir.parent, "data.dir")
+    if os.path.abspath(data_dir) == os.getcwd():  # even empty: replacing it would pull the floor away
+        raise ConfigError("config key 'data.dir' is the current folder; a dataset needs a folder of its own.")
+    _check_creatable(out, "out_dir")
+    _check_creatable(data_dir.parent, "data.dir")
     stages = set(cfg.stages)
     last = Path(cfg.out_dir) / "checkpoints" / LAST
     if "train" in stages and last.exists():
@@ -69,6 +78,9 @@ def preflight(cfg: RunConfig) -> None:
         check_checkpoint_matches(last, cfg, for_resume=True)
     if "train" not in stages and "evaluate" in stages:
         check_checkpoint_matches(checkpoint_path(cfg), cfg, for_resume=False)
+    _creatable(out, "out_dir")  # all checks passed: now create
+    mark_owned(out, RUN_KIND)
+    _creatable(data_dir.parent, "data.dir")
 
 
 def model_options(cfg: RunConfig):
@@ -88,18 +100,22 @@ def _creatable(folder: Path, key: str) -> None:
         raise ConfigError(f"config key {key!r}: cannot create {str(folder)!r} ({err.strerror}); choose a writable path.") from None
 
 
-def _prepare_out_dir(out: Path) -> None:
-    """``out_dir`` must be new, empty (but for Hydra's files) or one of our run folders."""
-    check_replaceable(out, RUN_KIND, "out_dir", ignore=HYDRA_FILES)
-    _creatable(out, "out_dir")
-    mark_owned(out, RUN_KIND)
+def _check_creatable(folder: Path, key: str) -> None:
+    """Raise unless ``folder`` exists or its nearest existing ancestor is a writable folder."""
+    p = Path(os.path.abspath(folder))
+    while not p.exists():
+        p = p.parent
+    if not p.is_dir() or not os.access(p, os.W_OK | os.X_OK):
+        what = "not a folder" if not p.is_dir() else "not writable"
+        raise ConfigError(f"config key {key!r}: cannot create {str(folder)!r} ({str(p)!r} is {what}); "
+                          f"choose a writable path.")
 
 
 #: config keys a trained model depends on: a checkpoint must agree on all of them
-MODEL_KEYS = ("model", "model_options", "env.name", "env.frameskip", "env_options", "encoder.name", "encoder.weights",
+MODEL_KEYS = ("model", "model_options", "env.name", "env.frameskip", "encoder.name", "encoder.weights",
               "encoder.resolution", "encoder.mean", "encoder.std")
 #: resuming also continues the same data and batch order
-RESUME_KEYS = MODEL_KEYS + ("seed", "data.n_episodes", "data.steps", "data.val_fraction", "env.render_size",
+RESUME_KEYS = MODEL_KEYS + ("env_options", "seed", "data.n_episodes", "data.steps", "data.val_fraction", "env.render_size",
                             "train.batch_size", "train.max_steps_per_epoch")
 
 
@@ -121,6 +137,13 @@ def _flatten(prefix: str, value) -> dict:
     return {prefix: value}
 
 
+def _user_key(key: str) -> str:
+    """``model_options.depth`` -> ``model.depth``: the key as the user writes it."""
+    for group in ("model", "env", "encoder"):
+        key = key.replace(f"{group}_options.", f"{group}.", 1)
+    return key
+
+
 def check_checkpoint_matches(path: Path, cfg: RunConfig, for_resume: bool) -> dict:
     """Load ``path`` and refuse it if it was trained with other model-relevant settings."""
     payload = load_checkpoint(path)
@@ -128,7 +151,7 @@ def check_checkpoint_matches(path: Path, cfg: RunConfig, for_resume: bool) -> di
     differ = []
     for key in RESUME_KEYS if for_resume else MODEL_KEYS:
         a, b = _flatten(key, _lookup(saved, key)), _flatten(key, _lookup(now, key))
-        differ += [f"{k}: checkpoint {a.get(k, '<absent>')!r}, config {b.get(k, '<absent>')!r}"
+        differ += [f"{_user_key(k)}: checkpoint {a.get(k, '<absent>')!r}, config {b.get(k, '<absent>')!r}"
                    for k in sorted(set(a) | set(b)) if a.get(k, "<absent>") != b.get(k, "<absent>")]
     if differ:
         fix = ("resume with the same settings, or train into a new out_dir" if for_resume
@@ -200,7 +223,10 @@ def encode(cfg: RunConfig, dataset: TrajectoryDataset, encoder: FrozenEncoder) -
 
 
 def open_latents(cfg: RunConfig, dataset: TrajectoryDataset, encoder: FrozenEncoder):
-    """The checked latent cache, or on-the-fly encoding when ``encoder.cache=false``."""
+    """The checked latent cache, on-the-fly encoding when ``encoder.cache=false``, or None for a
+    pixel-space model (it trains on the dataset's frames)."""
+    if MODELS.get(cfg.model.name).inputs != "latents":
+        return None
     if not cfg.encoder.cache:
         return EncodedOnTheFly(dataset, encoder)
     return open_latent_cache(dataset, encoder)

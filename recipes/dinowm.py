@@ -66,7 +66,7 @@ def run(cfg: DictConfig) -> dict:
     if "train" in stages:
         t = time.time()
         dataset = pipeline.open_dataset(settings)
-        latents = pipeline.open_latents(settings, dataset, encoder)
+        latents = pipeline.open_latents(settings, dataset, encoder)  # None for pixel-space models
         pipeline.mark_stale(out, pipeline.EVAL_OUTPUTS + pipeline.TRAIN_OUTPUTS)  # inputs checked: now replace
         splits = pipeline.split(settings, dataset.n_episodes)
         trainer = pipeline.train_world_model(settings, dataset, latents, splits, encoder, device)
@@ -165,6 +165,23 @@ def evaluate(settings: RunConfig, encoder, device, out: Path) -> dict:
 CONF = str(Path(__file__).resolve().parent / "conf")  # absolute: dinowm_pusht.py imports this module
 
 
+def check_overrides(argv: list[str]) -> None:
+    """Compose the config once before Hydra's own entry point, so that an unknown group option
+    (``planner=nope``) or key is our one-line error with exit code 2, not Hydra's text and exit 1."""
+    from hydra import compose, initialize_config_dir
+    from hydra.errors import HydraException
+    from omegaconf.errors import OmegaConfBaseException
+
+    overrides = [a for a in argv if not a.startswith("-")]
+    try:
+        with initialize_config_dir(config_dir=CONF, version_base="1.3"):
+            compose("config", overrides=overrides)
+    except (HydraException, OmegaConfBaseException) as err:
+        lines = [line.strip() for line in str(err).split("Config search path")[0].splitlines() if line.strip()]
+        print(f"[dinowm][ERROR] - config error: {' '.join(lines)}", file=sys.stderr)
+        sys.exit(2)
+
+
 @hydra.main(config_path=CONF, config_name="config", version_base="1.3")
 def main(cfg: DictConfig) -> None:
     try:
@@ -176,4 +193,5 @@ def main(cfg: DictConfig) -> None:
 
 if __name__ == "__main__":
     reexec_with_tuned_malloc()  # CPU allocator setting, see dinowm_rl/runtime.py
+    check_overrides(sys.argv[1:])
     main()

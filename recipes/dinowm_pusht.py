@@ -13,12 +13,13 @@ import sys
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from dinowm import main, run  # noqa: E402  (the generic recipe; PushT is its default env)
+from dinowm import check_overrides, main, run  # noqa: E402  (the generic recipe; PushT is its default env)
 
 from dinowm_rl.runtime import reexec_with_tuned_malloc  # noqa: E402
 
-__all__ = ["main", "run"]
+__all__ = ["check_overrides", "main", "run"]
 
 if __name__ == "__main__":
     reexec_with_tuned_malloc()  # CPU allocator setting, see dinowm_rl/runtime.py
+    check_overrides(sys.argv[1:])
     main()

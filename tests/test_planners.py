@@ -179,17 +179,17 @@ def test_registry_entries_expose_their_config_and_whether_they_return_plans():
 @pytest.mark.parametrize(
     "name, options, message",
     [
-        ("cem", {"horizon": 0}, r"planner\.horizon must be an integer in \[1, inf\], got 0"),
-        ("cem", {"horizon": 2.5}, r"planner\.horizon must be an integer"),
-        ("cem", {"horizon": True}, r"planner\.horizon must be an integer"),
-        ("cem", {"num_candidates": 1}, r"planner\.num_candidates must be an integer in \[2, inf\]"),
-        ("cem", {"top_k": 1}, r"planner\.top_k must be an integer in \[2, planner\.num_candidates=300\], got 1"),
-        ("cem", {"num_candidates": 10, "top_k": 11}, r"planner\.top_k .*\[2, planner\.num_candidates=10\]"),
-        ("cem", {"optim_steps": 0}, r"planner\.optim_steps must be an integer in \[1, inf\]"),
+        ("cem", {"horizon": 0}, r"'planner\.horizon' must be > 0, got 0"),
+        ("cem", {"horizon": 2.5}, r"'planner\.horizon' must be an integer"),
+        ("cem", {"horizon": True}, r"'planner\.horizon' must be an integer"),
+        ("cem", {"num_candidates": 1}, r"'planner\.num_candidates' must be >= 2"),
+        ("cem", {"top_k": 1}, r"'planner\.top_k' must be in \[2, planner\.num_candidates=300\], got 1"),
+        ("cem", {"num_candidates": 10, "top_k": 11}, r"'planner\.top_k' .*\[2, planner\.num_candidates=10\]"),
+        ("cem", {"optim_steps": 0}, r"'planner\.optim_steps' must be > 0"),
         ("cem_plan", {"top_k": 1}, r"planner\.top_k"),
-        ("cem_plan", {"warm_start": "yes"}, r"planner\.warm_start must be true or false, got 'yes'"),
+        ("cem_plan", {"warm_start": "yes"}, r"'planner\.warm_start' must be true or false, got 'yes'"),
         ("cem", {"precision": "fp32"}, r"unknown option planner\.precision for planner=cem; known: planner\.horizon, "
-                                       r"planner\.num_candidates, planner\.top_k, planner\.optim_steps$"),
+                                       r"planner\.num_candidates, planner\.top_k, planner\.optim_steps \(if a preset"),
         ("cem", {"warm_start": True}, r"unknown option planner\.warm_start"),
     ],
 )

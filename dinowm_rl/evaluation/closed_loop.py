@@ -10,7 +10,10 @@ DreamerV3-style one):
 
 * ``model_env.initial_state(observations, goal) -> state`` (raw ``pixels`` and ``proprio``);
 * ``model_env.observe(state, action, observations) -> state`` after each executed token;
-* ``model_env.to_env_actions(tokens) -> (E, frameskip, a)`` raw env actions.
+* ``model_env.to_env_actions(tokens) -> (E, frameskip, a)`` raw env actions;
+
+and its state carries ``goal_distance`` ``(E, 1)``, the latent distance to the goal, reported
+per episode as ``final_latent_distance``.
 
 Each observation is encoded once, the goal once per episode.
 """

@@ -52,7 +52,7 @@ def sample_eval_episodes(
     last_start = dataset.episode_len - 1 - goal_offset  # goal frame must exist in the episode
     if last_start < 0:
         raise ValueError(
-            f"episodes have {dataset.episode_len} frames, fewer than eval.goal_offset={goal_offset} + 1; "
+            f"episodes have {dataset.episode_len} frames, fewer than env.goal_offset={goal_offset} + 1; "
             f"lower the offset or generate longer episodes."
         )
     rng = np.random.default_rng(seed)

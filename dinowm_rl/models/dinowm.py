@@ -6,7 +6,7 @@ from dataclasses import dataclass, field
 import torch
 from tensordict import TensorDictBase
 
-from dinowm_rl.config import POSITIVE, Checked
+from dinowm_rl.config import POSITIVE, Checked, check_that
 from dinowm_rl.models.registry import ModelDims, ModelEntry
 from dinowm_rl.models.world_model import DinoWorldModel, WorldModelConfig
 
@@ -20,7 +20,7 @@ class DinoWMOptions(Checked):
     heads: int = field(default=16, metadata=POSITIVE)  # attention heads
     dim_head: int = field(default=64, metadata=POSITIVE)  # width per head
     mlp_dim: int = field(default=2048, metadata=POSITIVE)  # feed-forward hidden width
-    dropout: float = field(default=0.1, metadata={"check": lambda v: 0 <= v < 1, "allowed": "in [0, 1)"})
+    dropout: float = field(default=0.1, metadata=check_that(lambda v: 0 <= v < 1, "in [0, 1)"))
     action_emb_dim: int = field(default=10, metadata=POSITIVE)  # action token embedding width
     proprio_emb_dim: int = field(default=10, metadata=POSITIVE)  # proprio embedding width
 

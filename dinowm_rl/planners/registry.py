@@ -11,32 +11,19 @@ from __future__ import annotations
 
 import dataclasses
 from collections.abc import Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any, Callable
 
 from torchrl.modules import CEMPlanner, MPCPlannerBase
 
+from dinowm_rl.config import POSITIVE, Checked, check_that
 from dinowm_rl.errors import ConfigError
 from dinowm_rl.planners.cem import PlanCEMPlanner
 from dinowm_rl.registry import Registry
 
 
-def _check_int(key: str, value, low: int, high: int | None = None, high_name: str = "") -> None:
-    """``value`` must be an int in ``[low, high]`` (``high=None``: no upper bound); ``high_name``
-    names the option ``high`` comes from."""
-    upper = "inf" if high is None else f"{high_name}={high}" if high_name else str(high)
-    allowed = f"an integer in [{low}, {upper}]"
-    if isinstance(value, bool) or not isinstance(value, int) or value < low or (high is not None and value > high):
-        raise ConfigError(f"planner.{key} must be {allowed}, got {value!r}")
-
-
-def _check_bool(key: str, value) -> None:
-    if not isinstance(value, bool):
-        raise ConfigError(f"planner.{key} must be true or false, got {value!r}")
-
-
 @dataclass(frozen=True)
-class CEMConfig:
+class CEMConfig(Checked):
     """Options of torchrl's ``CEMPlanner`` (``planner=cem``); checked on construction.
 
     Examples:
@@ -45,19 +32,19 @@ class CEMConfig:
         >>> CEMConfig(top_k=1)
         Traceback (most recent call last):
         ...
-        dinowm_rl.errors.ConfigError: planner.top_k must be an integer in [2, planner.num_candidates=300], got 1
+        dinowm_rl.errors.ConfigError: config key 'planner.top_k' must be in [2, planner.num_candidates=300], got 1.
     """
 
-    horizon: int = 5  # action tokens per plan
-    num_candidates: int = 300  # action sequences sampled per CEM iteration
+    _prefix = "planner"
+    horizon: int = field(default=5, metadata=POSITIVE)  # action tokens per plan
+    num_candidates: int = field(default=300, metadata=check_that(lambda v: v >= 2, ">= 2"))  # samples per iteration
     top_k: int = 30  # elites refitting mean/std, in [2, num_candidates]: one elite makes the std NaN
-    optim_steps: int = 30  # CEM iterations per plan (paper: 30 for PushT, 10 for PointMaze/Wall)
+    optim_steps: int = field(default=30, metadata=POSITIVE)  # CEM iterations (paper: 30 PushT, 10 PointMaze/Wall)
 
-    def __post_init__(self):
-        _check_int("horizon", self.horizon, 1)
-        _check_int("num_candidates", self.num_candidates, 2)
-        _check_int("top_k", self.top_k, 2, self.num_candidates, "planner.num_candidates")
-        _check_int("optim_steps", self.optim_steps, 1)
+    def check(self) -> None:
+        if not 2 <= self.top_k <= self.num_candidates:
+            raise ConfigError(f"config key 'planner.top_k' must be in [2, planner.num_candidates={self.num_candidates}], "
+                              f"got {self.top_k}.")
 
 
 @dataclass(frozen=True)
@@ -65,10 +52,6 @@ class PlanCEMConfig(CEMConfig):
     """Options of our CEM (``planner=cem_plan``): torchrl's, plus warm starting."""
 
     warm_start: bool = False  # start each plan's mean from the previous plan, shifted by the executed actions
-
-    def __post_init__(self):
-        super().__post_init__()
-        _check_bool("warm_start", self.warm_start)
 
 
 @dataclass(frozen=True)

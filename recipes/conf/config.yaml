@@ -39,6 +39,7 @@ eval:
   budget: 50              # env steps per episode (2 x goal_offset); fixed, no early stop
   actions_per_plan: 1     # action tokens executed per plan before replanning
   parallel: 10            # episodes planned together in one batch
+  parallel_envs: false    # real envs one process each (torchrl ParallelEnv) instead of SerialEnv
   video_episodes: 4       # episodes shown in the video
   random_baseline: true   # also run random action tokens on the same episodes
   precision: fp32         # fp32 | bf16: the world model's arithmetic while planning (autocast)
