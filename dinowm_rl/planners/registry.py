@@ -76,6 +76,10 @@ def _plan_cem(env, c: PlanCEMConfig) -> PlanCEMPlanner:
 PLANNERS: Registry[PlannerEntry] = Registry("planner")
 PLANNERS.add("cem", PlannerEntry(CEMConfig, _torchrl_cem, returns_plan=False))
 PLANNERS.add("cem_plan", PlannerEntry(PlanCEMConfig, _plan_cem, returns_plan=True))
+# Each further planner is one file exposing a PlannerEntry named ENTRY, registered here lazily.
+PLANNERS.add_lazy("icem", "dinowm_rl.planners.icem:ENTRY")
+PLANNERS.add_lazy("mppi", "dinowm_rl.planners.mppi:ENTRY")
+PLANNERS.add_lazy("gd", "dinowm_rl.planners.gd:ENTRY")
 
 
 def planner_config(name: str, options: Mapping[str, Any]):
