@@ -200,8 +200,8 @@ def test_bad_planner_options_name_the_key_and_the_allowed_values(name, options, 
 
 def test_planner_config_returns_the_validated_dataclass():
     assert planner_config("cem_plan", {"horizon": 3, "warm_start": True}) == PlanCEMConfig(horizon=3, warm_start=True)
-    with pytest.raises(UnknownNameError, match="known planners: cem, cem_plan"):
-        planner_config("mppi", {})
+    with pytest.raises(UnknownNameError, match="known planners: cem, cem_plan, gd, icem, mppi"):
+        planner_config("no_such_planner", {})
 
 
 @pytest.mark.parametrize("name", ["dinowm_rl.planners.base", "dinowm_rl.planners.cem", "dinowm_rl.planners.registry"])

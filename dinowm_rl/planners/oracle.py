@@ -1,0 +1,249 @@
+"""ORACLE upper bound: CEM planned in the REAL simulator, from the simulator's true state.
+
+**This planner reads and writes simulator state** (``GoalEnv.set_state`` / ``get_state``) and
+scores candidates with the env's own success distances to the goal *state*. It sees neither the
+world model nor images, so its success rate is an upper bound on what a planner could do in
+the real dynamics with this search budget, never a result of the method; report it as
+"oracle (simulator state)".
+
+It plans in raw env actions, so it needs no action normaliser and no model: a candidate is a
+``(horizon_tokens, frameskip, a)`` array of raw actions, rolled out on one of a small pool of
+env instances (``set_state`` to the start, then the env's control steps, nothing rendered) and
+scored by :func:`state_cost` on its final state. :func:`run_oracle_episode` runs it as MPC
+(replanning after every executed token) on a real env and returns the final state.
+"""
+from __future__ import annotations
+
+import math
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass, field
+from typing import Callable, Mapping
+
+import numpy as np
+
+from dinowm_rl.config import NON_NEGATIVE, POSITIVE, Checked, check_that
+from dinowm_rl.envs.base import GoalEnv, to_numpy
+from dinowm_rl.errors import ConfigError
+
+
+def success_scales(env: GoalEnv) -> dict[str, float]:
+    """The success thresholds of ``env``'s ``score`` distances, where known: PushT's 20 px and
+    pi/9 rad, Point's ``success_threshold``; other envs' distances get scale 1.
+
+    Examples:
+        >>> from dinowm_rl.envs import make_env
+        >>> success_scales(make_env("point", render_size=8, success_threshold=0.1))
+        {'pos_dist': 0.1}
+    """
+    if type(env).__name__ == "PushTEnv":
+        from dinowm_rl.envs.pusht import SUCCESS_ANGLE_THRESHOLD, SUCCESS_POS_THRESHOLD
+
+        return {"pos_dist": SUCCESS_POS_THRESHOLD, "angle_dist": SUCCESS_ANGLE_THRESHOLD}
+    threshold = getattr(env, "success_threshold", None)
+    if threshold is not None:
+        return {"pos_dist": float(threshold)}
+    return {}
+
+
+def state_cost(env: GoalEnv, goal_state, state, scales: Mapping[str, float] | None = None) -> np.ndarray:
+    """``sum_k dist_k / scales[k]`` over the ``*_dist`` entries of ``env.score(goal_state, state)``.
+
+    ``state`` is ``(state_dim,)`` or a batch ``(..., state_dim)``; the cost has the batch shape.
+    A distance missing from ``scales`` (or all, when ``scales`` is None) is divided by 1. With
+    the success thresholds as scales (:func:`success_scales`), cost < 1 implies success for
+    single-distance envs, and each term < 1 is each distance's own success test. NaN distances
+    (a broken simulation) cost ``inf``.
+
+    Examples:
+        >>> from dinowm_rl.envs import make_env
+        >>> env = make_env("pusht", render_size=8)
+        >>> goal = np.array([100, 100, 250, 250, 0.0, 0, 0])
+        >>> float(state_cost(env, goal, goal + [20, 0, 0, 0, math.pi / 9, 0, 0], success_scales(env)))
+        2.0
+    """
+    scales = dict(scales or {})
+    verdict = env.score(goal_state, state)
+    cost = 0.0
+    for key, value in verdict.items():
+        if key.endswith("_dist"):
+            cost = cost + np.asarray(value, dtype=np.float64) / float(scales.get(key, 1.0))
+    return np.nan_to_num(np.asarray(cost, dtype=np.float64), nan=np.inf)
+
+
+@dataclass(frozen=True)
+class OracleConfig(Checked):
+    """Options of the simulator-state CEM oracle; checked on construction.
+
+    Examples:
+        >>> OracleConfig(top_k=1)
+        Traceback (most recent call last):
+        ...
+        dinowm_rl.errors.ConfigError: config key 'oracle.top_k' must be in [2, oracle.num_candidates=100], got 1.
+    """
+
+    _prefix = "oracle"
+    horizon: int = field(default=5, metadata=POSITIVE)  # action tokens per plan (fewer when the budget ends sooner)
+    num_candidates: int = field(default=100, metadata=check_that(lambda v: v >= 2, ">= 2"))  # samples per iteration
+    top_k: int = 10  # elites refitting mean/std, in [2, num_candidates]
+    optim_steps: int = field(default=5, metadata=POSITIVE)  # CEM iterations per plan
+    std_init: float = field(default=0.5, metadata=POSITIVE)  # initial std, as a fraction of the env's action_max
+    min_std: float = field(default=0.0, metadata=NON_NEGATIVE)  # std floor, as a fraction of action_max
+    warm_start: bool = True  # start each MPC plan's mean from the previous plan, shifted by one token
+    scales: dict | None = None  # divisors of the env's *_dist distances; None: the env's success thresholds
+    pool: int = field(default=1, metadata=POSITIVE)  # env instances rolling candidates out, one thread each when > 1
+    seed: int | None = None  # CEM sampling seed; None draws from OS entropy
+
+    def check(self) -> None:
+        if not 2 <= self.top_k <= self.num_candidates:
+            raise ConfigError(f"config key 'oracle.top_k' must be in [2, oracle.num_candidates={self.num_candidates}], "
+                              f"got {self.top_k}.")
+
+
+class SimulatorCEM:
+    """ORACLE: CEM over raw action sequences rolled out in copies of the real simulator.
+
+    **Uses simulator state**: an upper bound for comparison, not a result of the method.
+
+    Args:
+        make_env: factory of real :class:`~dinowm_rl.envs.base.GoalEnv`\\ s (called ``cfg.pool``
+            times, lazily); they are only ``set_state`` and stepped, never rendered.
+        cfg: :class:`OracleConfig`.
+
+    Examples:
+        >>> from dinowm_rl.envs import make_env
+        >>> oracle = SimulatorCEM(lambda: make_env("point", render_size=8), OracleConfig(num_candidates=32, seed=0))
+        >>> plan = oracle.plan_raw(np.array([0.0, 0.0]), np.array([0.3, -0.2]), horizon_tokens=2, frameskip=3)
+        >>> plan.shape, bool(np.abs(plan).max() <= 0.1)
+        ((2, 3, 2), True)
+        >>> bool(oracle.last_cost < 1.0)  # reached within the plan: the point moves 0.6 at most
+        True
+    """
+
+    def __init__(self, make_env: Callable[[], GoalEnv], cfg: OracleConfig | None = None):
+        self.make_env = make_env
+        self.cfg = cfg if cfg is not None else OracleConfig()
+        self.rng = np.random.default_rng(self.cfg.seed)
+        self._envs: list[GoalEnv] = []
+        self._executor: ThreadPoolExecutor | None = None
+        self.last_cost = math.inf  # cost of the returned plan's final state
+        self.rollouts = 0  # candidate sequences simulated so far
+
+    @property
+    def envs(self) -> list[GoalEnv]:
+        if not self._envs:
+            self._envs = [self.make_env() for _ in range(self.cfg.pool)]
+        return self._envs
+
+    def scales(self) -> dict[str, float]:
+        """The distance divisors: the env's success thresholds, overridden by ``cfg.scales``."""
+        return {**success_scales(self.envs[0]), **(self.cfg.scales or {})}
+
+    # -- simulation --------------------------------------------------------------------------
+    @staticmethod
+    def _simulate(env: GoalEnv, start_state: np.ndarray, actions: np.ndarray) -> np.ndarray:
+        """Final states ``(n, state_dim)`` of raw action sequences ``(n, steps, a)`` from ``start_state``."""
+        finals = np.empty((len(actions), env.state_dim), dtype=np.float64)
+        bound = env.action_max
+        for i, sequence in enumerate(actions):
+            env.set_state(start_state)
+            for a in sequence:  # what GoalEnv._step does, minus the observation (no rendering)
+                env._apply_action(np.clip(a, -bound, bound))
+            finals[i] = env.get_state()
+        return finals
+
+    def rollout_final_states(self, start_state, actions: np.ndarray) -> np.ndarray:
+        """Final states ``(N, state_dim)`` of candidates ``(N, T, frameskip, a)`` (or ``(N, steps, a)``)."""
+        flat = np.asarray(actions, dtype=np.float64).reshape(len(actions), -1, actions.shape[-1])
+        start = to_numpy(start_state)
+        envs = self.envs
+        self.rollouts += len(flat)
+        if len(envs) == 1:
+            return self._simulate(envs[0], start, flat)
+        if self._executor is None:
+            self._executor = ThreadPoolExecutor(len(envs))
+        chunks = np.array_split(np.arange(len(flat)), len(envs))
+        parts = self._executor.map(lambda ec: self._simulate(ec[0], start, flat[ec[1]]), zip(envs, chunks))
+        return np.concatenate(list(parts), axis=0)
+
+    def costs(self, start_state, goal_state, actions: np.ndarray) -> np.ndarray:
+        """:func:`state_cost` ``(N,)`` of each candidate's final state."""
+        finals = self.rollout_final_states(start_state, actions)
+        return state_cost(self.envs[0], to_numpy(goal_state), finals, self.scales())
+
+    # -- planning ----------------------------------------------------------------------------
+    def plan_raw(self, start_state, goal_state, horizon_tokens: int, frameskip: int,
+                 init: np.ndarray | None = None) -> np.ndarray:
+        """The best raw action sequence ``(horizon_tokens, frameskip, a)`` found from ``start_state``
+        ``(state_dim,)`` towards ``goal_state``; its cost is kept in :attr:`last_cost`.
+
+        ``init`` (same shape) is the initial CEM mean, and is itself a candidate (so the returned
+        plan never costs more than ``init``); zeros otherwise. The result is the lowest-cost
+        candidate simulated over all iterations (the simulator is deterministic: no re-scoring).
+        """
+        cfg, env = self.cfg, self.envs[0]
+        bound, a_dim = env.action_max, env.action_dim
+        shape = (horizon_tokens, frameskip, a_dim)
+        mean = np.zeros(shape) if init is None else np.clip(np.asarray(init, dtype=np.float64), -bound, bound)
+        std = np.full(shape, cfg.std_init * bound)
+        best, best_cost = mean.copy(), float(self.costs(start_state, goal_state, mean[None])[0])
+        for _ in range(cfg.optim_steps):
+            samples = np.clip(mean + std * self.rng.standard_normal((cfg.num_candidates, *shape)), -bound, bound)
+            costs = self.costs(start_state, goal_state, samples)
+            order = np.argsort(costs, kind="stable")
+            if costs[order[0]] < best_cost:
+                best, best_cost = samples[order[0]].copy(), float(costs[order[0]])
+            elites = samples[order[: cfg.top_k]]
+            mean, std = elites.mean(0), np.maximum(elites.std(0), cfg.min_std * bound)
+        self.last_cost = best_cost
+        return best
+
+    def close(self) -> None:
+        if self._executor is not None:
+            self._executor.shutdown()
+            self._executor = None
+        for env in self._envs:
+            env.close()
+        self._envs = []
+
+
+def run_oracle_episode(make_env: Callable[[], GoalEnv], start_state, goal_state, budget_tokens: int,
+                       frameskip: int, cfg: OracleConfig | None = None, return_costs: bool = False):
+    """ORACLE MPC episode (simulator state): from ``start_state`` towards ``goal_state``, plan with
+    :class:`SimulatorCEM`, execute the first token (``frameskip`` raw actions) on a real env from
+    ``make_env``, replan from the new true state, for ``budget_tokens`` tokens.
+
+    Returns the final state ``(state_dim,)`` float64 (judge it with ``env.score(goal, final)``),
+    and with ``return_costs`` also the planned cost of each plan, a list. Plans never look
+    beyond the budget: the horizon shrinks to the tokens left.
+
+    Examples:
+        >>> from dinowm_rl.envs import make_env
+        >>> cfg = OracleConfig(horizon=3, num_candidates=32, seed=0)
+        >>> final = run_oracle_episode(lambda: make_env("point", render_size=8), np.zeros(2), np.array([0.5, 0.0]),
+        ...                            budget_tokens=3, frameskip=2, cfg=cfg)
+        >>> make_env("point", render_size=8).score(np.array([0.5, 0.0]), final)["success"]
+        True
+    """
+    cfg = cfg if cfg is not None else OracleConfig()
+    oracle = SimulatorCEM(make_env, cfg)
+    env = make_env()  # the "real" episode: continuous physics, no set_state after the start
+    try:
+        env.set_state(to_numpy(start_state))
+        goal = to_numpy(goal_state)
+        plan, costs = None, []
+        for executed in range(budget_tokens):
+            horizon = min(cfg.horizon, budget_tokens - executed)
+            init = None
+            if cfg.warm_start and plan is not None:  # the previous plan minus its executed token, zero-padded
+                init = np.zeros((horizon, frameskip, env.action_dim))
+                kept = plan[1 : 1 + horizon]
+                init[: len(kept)] = kept
+            plan = oracle.plan_raw(env.get_state(), goal, horizon, frameskip, init=init)
+            costs.append(oracle.last_cost)
+            for a in plan[0]:
+                env._apply_action(np.clip(a, -env.action_max, env.action_max))
+        final = env.get_state().astype(np.float64)
+    finally:
+        oracle.close()
+        env.close()
+    return (final, costs) if return_costs else final
