@@ -136,10 +136,15 @@ class EvalConfig(Checked):
     budget: int = field(default=50, metadata=POSITIVE)  # env steps per episode; fixed, no early stop
     actions_per_plan: int = field(default=1, metadata=POSITIVE)  # tokens executed per plan before replanning
     parallel: int = field(default=10, metadata=POSITIVE)  # episodes planned together in one batch
+    max_batch: int = field(default=0, metadata=NON_NEGATIVE)  # episodes x candidates per predictor call (0: no cap)
     parallel_envs: bool = False  # real envs in one process each (torchrl ParallelEnv) instead of SerialEnv
     video_episodes: int = field(default=4, metadata=NON_NEGATIVE)  # episodes shown in planning.gif
     random_baseline: bool = True  # also run random action tokens on the same episodes
-    precision: str = field(default="fp32", metadata=one_of("fp32", "bf16"))  # world-model arithmetic while planning
+    precision: str = field(default="auto", metadata=one_of("auto", "fp32", "bf16"))  # world-model arithmetic while
+    # planning; auto: bf16 where the hardware runs it natively (CUDA, CPUs with avx512_bf16 or AMX), else fp32
+    mode: str = field(default="mpc", metadata=one_of("mpc", "open_loop"))  # replan every actions_per_plan tokens,
+    # or plan once and execute the whole plan (the paper's open-loop rows)
+    oracle: bool = True  # also run CEM in the real simulator (simulator state: an upper bound, not the method)
     checkpoint: str | None = None  # world model to plan with when `train` is not a stage
 
 

@@ -51,11 +51,13 @@ def precision_context(precision: str, device: torch.device):
 class LatentTransition(nn.Module):
     """Advances the latent history by one predicted frame (a TensorDictModule body)."""
 
-    def __init__(self, world_model: DinoWorldModel, precision: str = "fp32", share_prefix: bool = True):
+    def __init__(self, world_model: DinoWorldModel, precision: str = "fp32", share_prefix: bool = True,
+                 max_batch: int = 0):
         super().__init__()
         self.world_model = world_model
         self.precision = precision
         self.share_prefix = share_prefix  # compute history frames common to all candidates once
+        self.max_batch = max_batch  # rows (episodes x candidates) per predictor call; 0: no cap. Bounds memory.
 
     def forward(self, visual, proprio, actions, history_len, action):
         shared = self._shared_prefix(visual, proprio, actions, history_len) if self.share_prefix else 0
@@ -72,17 +74,22 @@ class LatentTransition(nn.Module):
         with precision_context(self.precision, visual.device):
             if shared:
                 # Planner candidates (last batch dim) share their oldest frames: computed once.
-                t = int(n[0])
-                grouped = (x[:, :t].reshape(-1, batch[-1], t, *x.shape[2:]) for x in (visual, proprio, actions))
-                z, p = self.world_model.predict_next_shared(*grouped, shared=shared)
-                next_visual.copy_(z.reshape_as(next_visual))
-                next_proprio.copy_(p.reshape_as(next_proprio))
+                t, c = int(n[0]), batch[-1]
+                grouped = [x[:, :t].reshape(-1, c, t, *x.shape[2:]) for x in (visual, proprio, actions)]
+                step = max(1, self.max_batch // c) if self.max_batch else grouped[0].shape[0]  # groups per call
+                z, p = zip(*(self.world_model.predict_next_shared(*(g[i : i + step] for g in grouped), shared=shared)
+                             for i in range(0, grouped[0].shape[0], step)))
+                next_visual.copy_(torch.cat(z).reshape_as(next_visual))
+                next_proprio.copy_(torch.cat(p).reshape_as(next_proprio))
             else:
-                # One predictor call per history length present (planning batches have one).
+                # One predictor call per history length present (planning batches have one),
+                # in chunks of at most max_batch rows.
                 for t in n.unique().tolist():
-                    sel = n == t
-                    z, p = self.world_model.predict_next(visual[sel, :t], proprio[sel, :t], actions[sel, :t])
-                    next_visual[sel], next_proprio[sel] = z.to(visual.dtype), p.to(proprio.dtype)
+                    rows_t = (n == t).nonzero().squeeze(-1)
+                    step = self.max_batch or len(rows_t)
+                    for chunk in rows_t.split(step):
+                        z, p = self.world_model.predict_next(visual[chunk, :t], proprio[chunk, :t], actions[chunk, :t])
+                        next_visual[chunk], next_proprio[chunk] = z.to(visual.dtype), p.to(proprio.dtype)
 
         return push_frame(visual, proprio, actions, n, next_visual, next_proprio, batch)
 
@@ -180,6 +187,8 @@ class DinoWMEnv(ModelBasedEnvBase):
         precision: ``"fp32"`` or ``"bf16"`` (autocast) for the predictor.
         observer: the :class:`Observer` (frozen encoder + normalisers) that turns real
             observations into model inputs; needed by :meth:`initial_state` and :meth:`observe`.
+        max_batch: rows (episodes x candidates) per predictor call, 0 for no cap: larger batches
+            run in chunks, with the same results, so memory stays bounded.
 
     Examples:
         >>> from dinowm_rl.models import WorldModelConfig, DinoWorldModel
@@ -202,9 +211,10 @@ class DinoWMEnv(ModelBasedEnvBase):
         precision: str = "fp32",
         device: torch.device | str = "cpu",
         observer: Observer | None = None,
+        max_batch: int = 0,
     ):
         precision_context(precision, device)  # validates the name early
-        transition = LatentTransition(world_model, precision)
+        transition = LatentTransition(world_model, precision, max_batch=max_batch)
         parts = WorldModel(
             encoder=TensorDictModule(observer if observer is not None else Observer(None),
                                      in_keys=["pixels", "proprio"], out_keys=["frame", "proprio_normalized"]),

@@ -27,14 +27,15 @@ from dinowm_rl.errors import CheckpointError, ConfigError, DataError
 from dinowm_rl.models.observation import Observer
 from dinowm_rl.models.registry import MODELS, ModelDims
 from dinowm_rl.planners.registry import PLANNERS, planner_config
+from dinowm_rl.runtime import resolve_precision
 from dinowm_rl.train import Trainer, WindowBatcher, export_safetensors, load_checkpoint
 from dinowm_rl.train.checkpoint import LAST
 
 log = logging.getLogger(__name__)
 RUN_KIND = "run"
 ENCODER_COMMON = ("resolution", "weights", "seed", "mean", "std")  # EncoderConfig fields every factory takes
-#: what Hydra writes into ``out_dir`` before our code runs (not foreign files)
-HYDRA_FILES = ("hydra", "dinowm_pusht.log", "dinowm.log")
+#: what Hydra writes into ``out_dir`` before our code runs (not foreign files): its folder and the job's log
+HYDRA_FILES = ("hydra", "*.log")
 #: outputs of the evaluate stage; a run that may replace them first marks the old ones stale
 EVAL_OUTPUTS = ("results.json", "planning.gif")
 TRAIN_OUTPUTS = ("losses.png",)
@@ -53,6 +54,11 @@ def preflight(cfg: RunConfig) -> None:
     model_options(cfg)
     entry = PLANNERS.get(cfg.planner["name"])
     planner_config(cfg.planner["name"], planner_options(cfg))
+    if cfg.eval.mode == "open_loop" and not entry.returns_plan:
+        raise ConfigError(
+            f"config key 'eval.mode'=open_loop executes a whole plan; planner={cfg.planner['name']} returns only "
+            f"its first action (torchrl's CEMPlanner). Use planner=cem_plan (the same CEM, keeping its plan)."
+        )
     if cfg.eval.actions_per_plan > 1 and not entry.returns_plan:
         raise ConfigError(
             f"config key 'eval.actions_per_plan'={cfg.eval.actions_per_plan} needs a planner that returns its whole "
@@ -98,6 +104,21 @@ def _creatable(folder: Path, key: str) -> None:
         folder.mkdir(parents=True, exist_ok=True)
     except OSError as err:
         raise ConfigError(f"config key {key!r}: cannot create {str(folder)!r} ({err.strerror}); choose a writable path.") from None
+
+
+def planner_config_of(cfg: RunConfig):
+    """The validated options dataclass of the configured planner."""
+    return planner_config(cfg.planner["name"], planner_options(cfg))
+
+
+def oracle_config(cfg: RunConfig):
+    """The simulator-CEM oracle with the configured planner's search sizes where it has them
+    (horizon, samples, elites, iterations), so that its row answers "is the model or the planner
+    the limit?"; sampling seeded by ``eval.seed``."""
+    from dinowm_rl.planners.oracle import OracleConfig
+
+    sizes = {k: v for k, v in planner_options(cfg).items() if k in ("horizon", "num_candidates", "top_k", "optim_steps")}
+    return OracleConfig(**sizes, seed=cfg.eval.seed)
 
 
 def _check_creatable(folder: Path, key: str) -> None:
@@ -318,7 +339,9 @@ def make_model_env(payload: dict, model, encoder: FrozenEncoder | None, env, cfg
     fs = cfg.env.frameskip
     observer = Observer(encoder if entry.inputs == "latents" else None, action_norm, proprio_norm, fs)
     low, high = normalized_action_bounds(env, fs, action_norm)  # env's action box, normalised
-    return entry.model_env(model, observer, low, high, alpha=cfg.env.alpha, precision=cfg.eval.precision, device=device)
+    precision = resolve_precision(cfg.eval.precision, device)
+    return entry.model_env(model, observer, low, high, alpha=cfg.env.alpha, precision=precision, device=device,
+                           max_batch=cfg.eval.max_batch)
 
 
 def checkpoint_path(cfg: RunConfig) -> Path:

@@ -32,3 +32,28 @@ def reexec_with_tuned_malloc() -> None:
         return  # interactive or `python -c`: nothing to re-run
     env = {**os.environ, **TUNED_ENV}
     os.execve(sys.executable, [sys.executable, *sys.orig_argv[1:]], env)
+
+
+def native_bf16(device) -> bool:
+    """Whether ``device`` runs bf16 matmuls natively: CUDA, or a CPU with avx512_bf16 or AMX."""
+    import torch
+
+    if torch.device(device).type == "cuda":
+        return True
+    try:
+        flags = open("/proc/cpuinfo").read()
+    except OSError:  # not Linux: do not guess
+        return False
+    return " avx512_bf16" in flags or " amx_bf16" in flags
+
+
+def resolve_precision(precision: str, device) -> str:
+    """``auto`` -> ``bf16`` where :func:`native_bf16`, else ``fp32``; other values unchanged.
+
+    Examples:
+        >>> resolve_precision("fp32", "cpu")
+        'fp32'
+    """
+    if precision != "auto":
+        return precision
+    return "bf16" if native_bf16(device) else "fp32"

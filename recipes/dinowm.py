@@ -27,7 +27,7 @@ from dinowm_rl.data.atomic import write_json_atomic
 from dinowm_rl.errors import DinoWMError
 from dinowm_rl.evaluation import plot_losses, run_protocol, write_episode_video
 from dinowm_rl.evaluation.protocol import draw_eval_episodes
-from dinowm_rl.evaluation.runner import score_start_states
+from dinowm_rl.evaluation.runner import run_oracle_protocol, score_start_states
 from dinowm_rl.planners import make_planner
 from dinowm_rl.evaluation.closed_loop import MPCController, RandomActionPolicy
 from dinowm_rl.runtime import malloc_tuned, reexec_with_tuned_malloc
@@ -85,9 +85,9 @@ def run(cfg: DictConfig) -> dict:
     results.update({"timings": timings, "device": str(device), "malloc_tuned": malloc_tuned(),
                     "wall_time_s": time.time() - t_start})
     write_json_atomic(out / "results.json", results)
-    log.info("success %.3f (random %.3f, do nothing %.3f) over %d episodes; results in %s",
+    log.info("success %.3f (random %.3f, do nothing %.3f, oracle in the simulator %.3f) over %d episodes; results in %s",
              results["success_rate"], results["random_success_rate"], results["start_summary"]["success_rate"],
-             results["n_episodes"], out / "results.json")
+             results["oracle_success_rate"], results["n_episodes"], out / "results.json")
     return results
 
 
@@ -102,7 +102,9 @@ def evaluate(settings: RunConfig, encoder, device, out: Path) -> dict:
     # planner=cem builds torchrl.modules.CEMPlanner(model_env, ...), unmodified; other entries plug in alike.
     planner = make_planner(settings.planner["name"], model_env, pipeline.planner_options(settings))
     log.info("planning with %s.%s in %s", type(planner).__module__, type(planner).__name__, type(model_env).__name__)
-    mpc = MPCController(model_env)
+    horizon = pipeline.planner_config_of(settings).horizon
+    actions_per_plan = ev.actions_per_plan if ev.mode == "mpc" else horizon  # open loop: the whole plan
+    mpc = MPCController(model_env, mode=ev.mode)
 
     # Fixed protocol (docs/evaluation.md): goals from eval.seed, a fixed budget, no early stop.
     dataset = pipeline.open_dataset(settings) if settings.env.goal_source == "replay" else None
@@ -114,13 +116,18 @@ def evaluate(settings: RunConfig, encoder, device, out: Path) -> dict:
     make_envs = lambda n: pipeline.make_eval_envs(settings, n)  # noqa: E731
     planned = run_protocol(mpc, make_envs, probe, episodes, budget_tokens, planner,
                            record=ev.video_episodes, desc=f"plan ({settings.planner['name']})",
-                           actions_per_plan=ev.actions_per_plan, **common)
+                           actions_per_plan=actions_per_plan, **common)
     random = {"success_rate": float("nan"), "episodes": []}
     if ev.random_baseline:
         box = model_env.action_spec.space
         policy = RandomActionPolicy(box.low, box.high, torch.Generator().manual_seed(ev.seed))
         random = run_protocol(mpc, make_envs, probe, episodes, budget_tokens, policy,
-                              desc="random actions", **common)
+                              desc="random actions", actions_per_plan=actions_per_plan, **common)
+    oracle = {"success_rate": float("nan"), "episodes": []}
+    if ev.oracle:  # the same episodes, budget and search sizes, planned in the real simulator
+        oracle = run_oracle_protocol(lambda: pipeline.make_eval_env(settings), probe, episodes,
+                                     budget_tokens if ev.mode == "mpc" else min(budget_tokens, horizon), fs,
+                                     pipeline.oracle_config(settings), progress=settings.progress)
     if planned["frames"]:
         shown = planned["episodes"][: len(planned["frames"])]
         write_episode_video(out / "planning.gif", planned["frames"], [episodes[s["episode"]].goal_pixels for s in shown],
@@ -133,11 +140,15 @@ def evaluate(settings: RunConfig, encoder, device, out: Path) -> dict:
         "success_rate": planned["success_rate"],
         "random_success_rate": random["success_rate"],
         "do_nothing_success_rate": score_start_states(episodes, probe)["success_rate"],
+        "oracle_success_rate": oracle["success_rate"],  # CEM in the real simulator: uses simulator state
         "n_episodes": len(episodes),
         "eval_seed": ev.seed,
         "goal_source": settings.env.goal_source,
         "planner_summary": summary(planned),
         "random_summary": summary(random),
+        "oracle_summary": summary(oracle),
+        "oracle_episodes": oracle["episodes"],
+        "mode": ev.mode,
         "start_summary": score_start_states(episodes, probe),
         "episodes": planned["episodes"],
         "random_episodes": random["episodes"],
@@ -153,7 +164,7 @@ def evaluate(settings: RunConfig, encoder, device, out: Path) -> dict:
         "preset_note": settings.preset.note,
         "sizes": {"resolution": info.resolution, "patches": info.num_patches,
                   "predictor": payload["world_model_config"], "planner": dict(settings.planner),
-                  "precision": ev.precision,
+                  "precision": model_env.transition.precision if hasattr(model_env, "transition") else ev.precision,
                   # the data actually used (read from the dataset or checkpoint, not the config)
                   "dataset_episodes": data_spec.get("n_episodes"), "dataset_steps": data_spec.get("steps"),
                   "dataset_episodes_moving_object": dataset.meta.get("episodes_moving_object") if dataset else None,

@@ -20,11 +20,12 @@ def test_end_to_end_smoke_and_same_seed_same_results(tmp_path):
     results = recipe.run(cfg)
     out = Path(cfg.out_dir)
     saved = json.loads((out / "results.json").read_text())
-    for key in ("success_rate", "random_success_rate", "n_episodes", "env", "encoder", "encoder_weights",
-                "planner", "seed", "wall_time_s"):
+    for key in ("success_rate", "random_success_rate", "do_nothing_success_rate", "oracle_success_rate", "n_episodes",
+                "env", "encoder", "encoder_weights", "planner", "seed", "wall_time_s"):
         assert key in saved, key
     assert saved["n_episodes"] == 2 and saved["encoder_weights"] == "random:seed=0"
     assert saved["encoder_pretrained"] is False and "UNTRAINED" in saved["preset_note"]
+    assert saved["oracle_summary"]["uses_simulator_state"] is True and len(saved["oracle_episodes"]) == 2
     assert (out / "planning.gif").stat().st_size > 0 and (out / "losses.png").stat().st_size > 0
     assert (out / "checkpoints" / "last.pt").exists()
 

@@ -108,3 +108,14 @@ def test_a_config_error_per_group_names_its_key(tmp_path, override, key):
     with pytest.raises(ConfigError, match=key.replace(".", r"\.")):
         pipeline.preflight(validate_config(cfg))
     assert not (tmp_path / "data").exists()  # nothing was generated before the check
+
+
+def test_planner_comparison_recipe_writes_the_table(tmp_path):
+    """recipes/planner_comparison.py: every row on the same episodes, Markdown + CSV written."""
+    table = load_recipe("planner_comparison").run(tiny_config(tmp_path, "env=point", "eval.n_episodes=2"))
+    rows = [r["row"] for r in table]
+    assert rows[:3] == ["CEM (open loop)", "GD (open loop)", "MPC (torchrl CEM)"] and "do nothing" in rows
+    assert any(r.startswith("oracle") for r in rows) and all(r["n_episodes"] == 2 for r in table)
+    md = (tmp_path / "run" / "planner_comparison.md").read_text()
+    assert "| iCEM (MPC) |" in md and "| MPPI (MPC) |" in md
+    assert (tmp_path / "run" / "planner_comparison.csv").read_text().startswith("row,planner,mode,success_rate")

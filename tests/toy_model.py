@@ -105,7 +105,7 @@ class MeanLatentEntry(ModelEntry):
         loss = F.mse_loss(z_next, z[:, 1:]) + F.mse_loss(p_next, p[:, 1:])
         return {"loss": loss}
 
-    def model_env(self, model, observer, action_low, action_high, alpha, precision, device):
+    def model_env(self, model, observer, action_low, action_high, alpha, precision, device, max_batch=0):
         return MeanLatentEnv(model, observer, action_low, action_high, device)
 
 

@@ -13,6 +13,7 @@
 from __future__ import annotations
 
 import fcntl
+import fnmatch
 import hashlib
 import json
 import logging
@@ -83,7 +84,7 @@ def mark_owned(folder: Path, kind: str) -> None:
 
 
 def check_replaceable(folder: Path, kind: str, key: str, ignore: tuple[str, ...] = ()) -> None:
-    """Raise unless ``folder`` is absent, empty (but for ``ignore``d names), or ours of ``kind``.
+    """Raise unless ``folder`` is absent, empty (but for names matching an ``ignore`` pattern), or ours of ``kind``.
 
     ``key`` is the config key that chose the folder, named in the error.
     """
@@ -94,7 +95,7 @@ def check_replaceable(folder: Path, kind: str, key: str, ignore: tuple[str, ...]
         raise DataError(f"{key}={str(folder)!r} is a file, not a folder; choose another `{key}`.")
     if owner_kind(folder) == kind:
         return
-    foreign = sorted(p.name for p in folder.iterdir() if p.name not in ignore)
+    foreign = sorted(p.name for p in folder.iterdir() if not any(fnmatch.fnmatch(p.name, pat) for pat in ignore))
     if foreign:
         shown = ", ".join(foreign[:3]) + (", ..." if len(foreign) > 3 else "")
         raise DataError(

@@ -197,6 +197,11 @@ class GoalEnv(EnvBase):  # EnvBase's metaclass is an ABCMeta: abstract methods a
         """A scripted data-collection policy (reads ``state``, writes ``action``) for one trajectory;
         all its randomness comes from ``seed``. Usually a :class:`StatePolicy`."""
 
+    def success_thresholds(self) -> dict[str, float]:
+        """The threshold under which each ``score`` distance counts as reached (``{}`` if unknown);
+        the oracle planner divides distances by them to add them up."""
+        return {}
+
     def object_moved(self, first_state, last_state) -> bool:
         """Whether a trajectory changed the manipulated object (a data-quality statistic only)."""
         return False

@@ -106,6 +106,9 @@ class PointEnv(GoalEnv):
         """A uniform position in the box, float32 (2,)."""
         return rng.uniform(-BOX_HALF_SIDE, BOX_HALF_SIDE, size=2).astype(np.float32)
 
+    def success_thresholds(self) -> dict[str, float]:
+        return {"pos_dist": self.success_threshold}
+
     def score(self, goal_state, state) -> dict:
         """``success`` when ``pos_dist`` (the Euclidean distance) is below ``success_threshold``.
 

@@ -292,6 +292,9 @@ class PushTEnv(GoalEnv):
         return score_pusht(goal_state, state)
 
 
+    def success_thresholds(self) -> dict[str, float]:
+        return {"pos_dist": SUCCESS_POS_THRESHOLD, "angle_dist": SUCCESS_ANGLE_THRESHOLD}
+
     def object_moved(self, first_state, last_state, min_shift: float = 10.0, min_turn: float = 0.2) -> bool:
         """Whether the block moved (> ``min_shift`` px) or turned (> ``min_turn`` rad): data quality.
 

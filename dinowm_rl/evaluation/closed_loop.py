@@ -36,9 +36,13 @@ class RandomActionPolicy:
     def __init__(self, low: torch.Tensor, high: torch.Tensor, generator: torch.Generator):
         self.low, self.high, self.generator = low.cpu(), high.cpu(), generator
 
+    def plan_actions(self, state: TensorDictBase, k: int) -> torch.Tensor:
+        """``k`` independent random tokens ``(*B, k, A)``, as a plan of ``k`` actions."""
+        z = torch.randn((*state.batch_size, k, self.low.numel()), generator=self.generator)
+        return torch.maximum(torch.minimum(z, self.high), self.low).to(state.device)
+
     def __call__(self, state: TensorDictBase) -> TensorDictBase:
-        z = torch.randn((*state.batch_size, self.low.numel()), generator=self.generator)
-        return state.set("action", torch.maximum(torch.minimum(z, self.high), self.low).to(state.device))
+        return state.set("action", self.plan_actions(state, 1)[..., 0, :])
 
 
 @dataclass
@@ -52,8 +56,9 @@ class EpisodeBatchRecord:
 
 def first_tokens(policy, state: TensorDictBase, k: int) -> torch.Tensor:
     """The next ``k`` action tokens ``(E, k, A)`` of ``policy`` in ``state``: the first ``k`` of a
-    :class:`SequencePlanner`'s plan (which counts them for its warm start), else one action."""
-    if isinstance(policy, SequencePlanner):
+    :class:`SequencePlanner`'s plan (which counts them for its warm start), ``k`` random tokens of
+    :class:`RandomActionPolicy`, else one action."""
+    if isinstance(policy, (SequencePlanner, RandomActionPolicy)):
         return policy.plan_actions(state, k)
     if k > 1:
         raise ValueError(
@@ -61,6 +66,9 @@ def first_tokens(policy, state: TensorDictBase, k: int) -> torch.Tensor:
             f"planner=cem_plan); {type(policy).__name__} returns only the first action."
         )
     return policy(state)["action"][:, None]
+
+
+MODES = ("mpc", "open_loop")
 
 
 class MPCController:
@@ -74,8 +82,10 @@ class MPCController:
         >>> # mpc = MPCController(model_env); record = mpc.run(real_envs, starts, goals, 10, planner)
     """
 
-    def __init__(self, model_env):
-        self.model_env = model_env
+    def __init__(self, model_env, mode: str = "mpc"):
+        if mode not in MODES:
+            raise ValueError(f"eval.mode must be one of {MODES}, got {mode!r}")
+        self.model_env, self.mode = model_env, mode
 
     @torch.no_grad()
     def run(self, envs, start_states: torch.Tensor, goal: TensorDictBase, budget_tokens: int, policy,
@@ -83,7 +93,9 @@ class MPCController:
         """Act for ``budget_tokens`` tokens in each of the batched real ``envs`` (``(E,)``), from
         ``start_states`` ``(E, state_dim)`` towards ``goal`` (``pixels`` and ``proprio``, ``(E,)``).
 
-        After each plan its first ``actions_per_plan`` tokens are executed before replanning.
+        ``mode="mpc"``: after each plan its first ``actions_per_plan`` tokens are executed before
+        replanning. ``mode="open_loop"``: one plan, executed whole (``actions_per_plan`` is its
+        horizon); the episode ends with the plan, or with the budget if that is shorter.
         """
         if isinstance(policy, SequencePlanner):
             policy.reset()  # new episodes: nothing to warm-start from
@@ -92,6 +104,8 @@ class MPCController:
         frames = [[f.numpy()] for f in obs["pixels"]] if record else []
         state = self.model_env.initial_state(obs, goal)
         executed = 0
+        if self.mode == "open_loop":
+            budget_tokens = min(budget_tokens, actions_per_plan)  # one plan; the episode ends with it
         while executed < budget_tokens:
             plan = first_tokens(policy, state, actions_per_plan)  # (E, k, A), normalised
             for token in plan[:, : budget_tokens - executed].unbind(1):

@@ -52,6 +52,24 @@ def run_protocol(mpc: MPCController, make_envs, scorer, episodes: list[EvalEpiso
     return {**summarize(scores), "episodes": scores, "frames": frames, "seconds": elapsed}
 
 
+def run_oracle_protocol(make_env, scorer, episodes: list[EvalEpisode], budget_tokens: int, frameskip: int,
+                        config, progress: bool = True) -> dict:
+    """The ORACLE row (uses simulator state): CEM planned in the real simulator
+    (:func:`~dinowm_rl.planners.oracle.run_oracle_episode`) on the same episodes and budget,
+    scored by ``scorer`` as every other row. An upper bound on what a perfect world model could
+    reach with this search, never a result of the method."""
+    from dinowm_rl.planners.oracle import run_oracle_episode
+
+    scores = []
+    t0 = time.time()
+    for ep in tqdm(episodes, desc="oracle (simulator state)", unit="ep", disable=not progress):
+        final = run_oracle_episode(make_env, ep.start_state, ep.goal_state, budget_tokens, frameskip, config)
+        verdict = scorer.score(ep.goal_state, final)
+        scores.append({"episode": ep.index, **{k: (bool(v) if k == "success" else float(v)) for k, v in verdict.items()}})
+    return {**summarize(scores), "episodes": scores, "seconds": time.time() - t0,
+            "uses_simulator_state": True}
+
+
 def summarize(scores: list[dict]) -> dict:
     """Success rate plus mean/median of every distance the env reports."""
     if not scores:

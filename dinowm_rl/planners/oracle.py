@@ -27,22 +27,15 @@ from dinowm_rl.errors import ConfigError
 
 
 def success_scales(env: GoalEnv) -> dict[str, float]:
-    """The success thresholds of ``env``'s ``score`` distances, where known: PushT's 20 px and
-    pi/9 rad, Point's ``success_threshold``; other envs' distances get scale 1.
+    """The success thresholds of ``env``'s ``score`` distances (``env.success_thresholds()``);
+    distances without one get scale 1.
 
     Examples:
         >>> from dinowm_rl.envs import make_env
         >>> success_scales(make_env("point", render_size=8, success_threshold=0.1))
         {'pos_dist': 0.1}
     """
-    if type(env).__name__ == "PushTEnv":
-        from dinowm_rl.envs.pusht import SUCCESS_ANGLE_THRESHOLD, SUCCESS_POS_THRESHOLD
-
-        return {"pos_dist": SUCCESS_POS_THRESHOLD, "angle_dist": SUCCESS_ANGLE_THRESHOLD}
-    threshold = getattr(env, "success_threshold", None)
-    if threshold is not None:
-        return {"pos_dist": float(threshold)}
-    return {}
+    return dict(env.success_thresholds())
 
 
 def state_cost(env: GoalEnv, goal_state, state, scales: Mapping[str, float] | None = None) -> np.ndarray:

@@ -39,10 +39,13 @@ eval:
   budget: 50              # env steps per episode (2 x goal_offset); fixed, no early stop
   actions_per_plan: 1     # action tokens executed per plan before replanning
   parallel: 10            # episodes planned together in one batch
+  max_batch: 0            # episodes x candidates per predictor call; more runs in chunks, same results (0: no cap)
   parallel_envs: false    # real envs one process each (torchrl ParallelEnv) instead of SerialEnv
   video_episodes: 4       # episodes shown in the video
   random_baseline: true   # also run random action tokens on the same episodes
-  precision: fp32         # fp32 | bf16: the world model's arithmetic while planning (autocast)
+  precision: auto         # auto | fp32 | bf16: the world model's arithmetic while planning (auto: bf16 where native)
+  mode: mpc               # mpc: replan every actions_per_plan tokens | open_loop: plan once, execute the whole plan
+  oracle: true            # also plan in the real simulator (uses simulator state: an upper bound, not the method)
   checkpoint: null        # world model to plan with when `train` is not a stage (null: ${out_dir}/checkpoints/last.pt)
 
 hydra:

@@ -1,0 +1,129 @@
+"""Planners compared on one trained world model: the paper's Table 8 layout, plus our planners.
+
+    python recipes/planner_comparison.py                      # env=pusht, quick preset
+    python recipes/planner_comparison.py env=point preset=quick
+
+Trains (or reuses) the world model of the usual recipe in ``out_dir``, then evaluates every row
+on the same episodes (``eval.seed``) and budget, and writes ``planner_comparison.md`` and
+``planner_comparison.csv`` in ``out_dir``: success rate, seconds per plan, plans per episode.
+Rows: the paper's open-loop "CEM" and "GD" and its "MPC" (CEM replanning after every token),
+then iCEM, MPPI and GD with MPC, then random actions, doing nothing, and the oracle (CEM in the
+real simulator, which uses simulator state: an upper bound, not a result of the method).
+Each planner's sizes are set here, at about the search budget of the configured CEM.
+"""
+from __future__ import annotations
+
+import csv
+import dataclasses
+import io
+import logging
+import sys
+from pathlib import Path
+
+import hydra
+from omegaconf import DictConfig
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from dinowm import CONF, check_overrides, evaluate  # noqa: E402
+
+from dinowm_rl import pipeline  # noqa: E402
+from dinowm_rl.config import resolve_device, validate_config  # noqa: E402
+from dinowm_rl.data.atomic import write_json_atomic  # noqa: E402
+from dinowm_rl.errors import DinoWMError  # noqa: E402
+from dinowm_rl.runtime import reexec_with_tuned_malloc  # noqa: E402
+
+log = logging.getLogger("planner_comparison")
+
+
+def rows(cem: dict) -> list[tuple[str, str, dict]]:
+    """(row label, eval.mode, planner group) at about the configured CEM's search budget."""
+    defaults = {"horizon": 5, "num_candidates": 300, "top_k": 30, "optim_steps": 30}
+    h, n, k, it = (cem.get(key, value) for key, value in defaults.items())
+    sizes = dict(horizon=h, num_candidates=n, top_k=k, optim_steps=it)
+    gd = dict(name="gd", horizon=h, restarts=max(2, n // 8), optim_steps=max(2, it * 2))  # ~n*it/4 rollouts + backward
+    return [
+        ("CEM (open loop)", "open_loop", dict(name="cem_plan", **sizes)),
+        ("GD (open loop)", "open_loop", gd),
+        ("MPC (torchrl CEM)", "mpc", dict(name="cem", **sizes)),
+        ("iCEM (MPC)", "mpc", dict(name="icem", **sizes)),
+        ("MPPI (MPC)", "mpc", dict(name="mppi", horizon=h, num_candidates=n, optim_steps=it)),
+        ("GD (MPC)", "mpc", gd),
+    ]
+
+
+def run(cfg: DictConfig) -> list[dict]:
+    logging.getLogger("torchrl").setLevel(logging.WARNING)
+    settings = validate_config(cfg)
+    device = resolve_device(settings.device)
+    out = Path(settings.out_dir)
+    if not pipeline.checkpoint_path(settings).exists():  # train once, with the usual stages
+        _train(dataclasses.replace(settings, stages=["generate", "encode", "train"]), device)
+    encoder = pipeline.build_encoder(settings, device)
+    ev, fs = settings.eval, settings.env.frameskip
+    batches = -(-ev.n_episodes // ev.parallel)  # planner calls plan `parallel` episodes at once
+    table = []
+    for label, mode, planner in rows(pipeline.planner_options(settings)):
+        baselines = planner["name"] == "cem"  # random, do nothing and oracle once, beside the MPC row
+        row_eval = dataclasses.replace(ev, mode=mode, video_episodes=0, random_baseline=baselines, oracle=baselines)
+        row = dataclasses.replace(settings, planner=planner, eval=row_eval, stages=["evaluate"])
+        pipeline.preflight(row)
+        log.info("row %s: planner=%s eval.mode=%s", label, planner["name"], mode)
+        r = evaluate(row, encoder, device, out)
+        plans = 1 if mode == "open_loop" else -(-(ev.budget // fs) // ev.actions_per_plan)  # per episode
+        table.append({"row": label, "planner": planner["name"], "mode": mode, "success_rate": r["success_rate"],
+                      "seconds_per_plan": r["plan_seconds"] / (batches * plans), "plans_per_episode": plans,
+                      "n_episodes": r["n_episodes"], "planner_options": planner})
+        if baselines:
+            extra = [("random actions", r["random_success_rate"]), ("do nothing", r["do_nothing_success_rate"]),
+                     ("oracle: CEM in the simulator (uses simulator state)", r["oracle_success_rate"])]
+    for label, rate in extra:
+        table.append({"row": label, "planner": "-", "mode": "mpc", "success_rate": rate, "seconds_per_plan": None,
+                      "plans_per_episode": None, "n_episodes": ev.n_episodes, "planner_options": {}})
+    write_tables(out, table, settings)
+    return table
+
+
+def _train(settings, device) -> None:
+    pipeline.preflight(settings)
+    pipeline.generate(settings)
+    encoder = pipeline.build_encoder(settings, device)
+    dataset = pipeline.open_dataset(settings)
+    pipeline.encode(settings, dataset, encoder)
+    latents = pipeline.open_latents(settings, dataset, encoder)
+    pipeline.train_world_model(settings, dataset, latents, pipeline.split(settings, dataset.n_episodes), encoder, device)
+
+
+def write_tables(out: Path, table: list[dict], settings) -> None:
+    """``planner_comparison.md`` / ``.csv`` / ``.json`` in ``out`` (each written whole, then renamed)."""
+    head = f"Planners on {settings.env.name}, preset {settings.preset.name}, {settings.eval.n_episodes} episodes " \
+           f"(eval.seed={settings.eval.seed}), budget {settings.eval.budget} env steps\n\n"
+    md = head + "| row | success | seconds per plan | plans per episode |\n| --- | --- | --- | --- |\n"
+    for r in table:
+        sec = f"{r['seconds_per_plan']:.2f}" if r["seconds_per_plan"] is not None else "-"
+        md += f"| {r['row']} | {r['success_rate']:.2f} | {sec} | {r['plans_per_episode'] or '-'} |\n"
+    buf = io.StringIO()
+    writer = csv.DictWriter(buf, fieldnames=["row", "planner", "mode", "success_rate", "seconds_per_plan",
+                                             "plans_per_episode", "n_episodes"], extrasaction="ignore")
+    writer.writeheader()
+    writer.writerows(table)
+    for name, text in (("planner_comparison.md", md), ("planner_comparison.csv", buf.getvalue())):
+        tmp = out / f".{name}.tmp"
+        tmp.write_text(text)
+        tmp.replace(out / name)
+    write_json_atomic(out / "planner_comparison.json", {"rows": table})
+    log.info("planner comparison written to %s", out / "planner_comparison.md")
+
+
+@hydra.main(config_path=CONF, config_name="config", version_base="1.3")
+def main(cfg: DictConfig) -> None:
+    try:
+        run(cfg)
+    except DinoWMError as err:
+        log.error("%s", err)
+        sys.exit(2)
+
+
+if __name__ == "__main__":
+    reexec_with_tuned_malloc()
+    check_overrides(sys.argv[1:])
+    main()
