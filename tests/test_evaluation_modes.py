@@ -97,3 +97,34 @@ def test_chunked_planning_equals_unchunked():
 def test_auto_precision():
     assert resolve_precision("fp32", "cpu") == "fp32" and resolve_precision("bf16", "cpu") == "bf16"
     assert resolve_precision("auto", "cpu") == ("bf16" if native_bf16("cpu") else "fp32")
+
+
+def test_bf16_planning_picks_the_same_elites_as_fp32_on_a_trained_model(tmp_path):
+    """The `auto` precision (bf16 where native) on a trained tiny PushT model: the candidates' final
+    costs agree within 2 % and the top-10 elites of 64 candidates overlap by >= 80 %."""
+    from dinowm_rl import pipeline
+    from helpers import tiny_settings, train_tiny
+
+    settings = tiny_settings(tmp_path, "train.max_steps_per_epoch=20", "train.epochs=2")
+    train_tiny(settings)
+    encoder = pipeline.build_encoder(settings)
+    model, payload = pipeline.load_world_model(pipeline.checkpoint_path(settings), encoder=encoder)
+    probe = pipeline.make_eval_env(settings)
+    env = pipeline.make_model_env(payload, model, encoder, probe, settings, "cpu")
+    obs = probe.reset()
+    goal = probe.rollout(5, auto_reset=False, tensordict=obs)[-1]["next"]
+    state = env.initial_state(obs.unsqueeze(0), goal.unsqueeze(0))
+    g = torch.Generator().manual_seed(0)
+    actions = env.action_spec.project(torch.randn(1, 64, 2, env.action_spec.shape[-1], generator=g))
+    costs = {}
+    for precision in ("fp32", "bf16"):
+        env.transition.precision = precision
+        td = state.unsqueeze(-1).expand(1, 64).clone()
+        with torch.no_grad():
+            for t in range(2):
+                td = env.step(td.set("action", actions[:, :, t]))["next"]
+        costs[precision] = td["goal_distance"].squeeze(-1)[0]
+    rel = ((costs["bf16"] - costs["fp32"]).abs() / costs["fp32"].abs().clamp_min(1e-8)).max()
+    assert rel < 0.02, rel
+    top = {p: set(c.topk(10, largest=False).indices.tolist()) for p, c in costs.items()}
+    assert len(top["fp32"] & top["bf16"]) >= 8
