@@ -5,48 +5,12 @@ import importlib
 import pytest
 import torch
 from tensordict import TensorDict
-from tensordict.nn import TensorDictModule
-from torch import nn
-from torchrl.data import Bounded, Composite, Unbounded
-from torchrl.envs import ModelBasedEnvBase
 from torchrl.modules import CEMPlanner
 
 from dinowm_rl.errors import ConfigError, UnknownNameError
 from dinowm_rl.planners import (PLANNERS, CEMConfig, PlanCEMConfig, PlanCEMPlanner, SequencePlanner, make_planner,
                                 planner_config)
-
-
-def target(t: torch.Tensor) -> torch.Tensor:
-    """The best action at time ``t`` ``(*B, 1) -> (*B, 2)``: a different one every step."""
-    return 0.8 * torch.cat([torch.sin(t), torch.cos(t)], -1)
-
-
-class TrackTarget(nn.Module):
-    def forward(self, t, action):
-        return t + 1, -(action - target(t)).pow(2).sum(-1, keepdim=True)
-
-
-class TargetEnv(ModelBasedEnvBase):
-    """Toy model env: the state is a clock ``t``; reward ``-||action - target(t)||^2`` per step."""
-
-    def __init__(self):
-        super().__init__(TensorDictModule(TrackTarget(), ["t", "action"], ["t", "reward"]), batch_size=torch.Size([]))
-        self.observation_spec = Composite(t=Unbounded((1,)), shape=())
-        self.action_spec = Bounded(-2 * torch.ones(2), 2 * torch.ones(2), (2,))
-        self.reward_spec = Unbounded((1,))
-
-    def _reset(self, tensordict=None, **kwargs):
-        return TensorDict({"t": torch.zeros(1)}, [])
-
-
-def states(*batch, t=0.0):
-    return TensorDict({"t": torch.full((*batch, 1), t)}, list(batch))
-
-
-def cost(plan: torch.Tensor, state) -> torch.Tensor:
-    """``sum_t ||plan_t - target||^2`` per batch row: what the planners minimise."""
-    times = state["t"].unsqueeze(-2) + torch.arange(plan.shape[-2]).view(-1, 1)  # (*B, T, 1)
-    return (plan - target(times)).pow(2).sum((-1, -2))
+from toy_planning import TargetEnv, cost, states, target
 
 
 class RandomShooting(SequencePlanner):

@@ -8,11 +8,6 @@ import numpy as np
 import pytest
 import torch
 import yaml
-from tensordict import TensorDict
-from tensordict.nn import TensorDictModule
-from torch import nn
-from torchrl.data import Bounded, Composite, Unbounded
-from torchrl.envs import ModelBasedEnvBase
 
 from dinowm_rl import DinoWMEnv, DinoWorldModel, WorldModelConfig
 from dinowm_rl.envs import make_env
@@ -20,46 +15,9 @@ from dinowm_rl.errors import ConfigError
 from dinowm_rl.planners import PLANNERS, PlanCEMPlanner, SequencePlanner, make_planner, planner_config
 from dinowm_rl.planners.gd import GDConfig, GDPlanner
 from dinowm_rl.planners.oracle import OracleConfig, SimulatorCEM, run_oracle_episode, state_cost, success_scales
+from toy_planning import TargetEnv, cost, states
 
 GD_YAML = Path(__file__).resolve().parents[1] / "recipes" / "conf" / "planner" / "gd.yaml"
-
-
-# -- a toy model env with a known optimum ---------------------------------------------------------
-def target(t):
-    """The best action at time ``t`` ``(*B, 1) -> (*B, 2)``, a different one every step."""
-    return 0.8 * torch.cat([torch.sin(t), torch.cos(t)], -1)
-
-
-class TrackTarget(nn.Module):
-    def __init__(self):
-        super().__init__()
-        self.gain = nn.Parameter(torch.ones(()))  # a model parameter, which planning must not train
-
-    def forward(self, t, action):
-        return t + 1, -self.gain * (action - target(t)).pow(2).sum(-1, keepdim=True)
-
-
-class TargetEnv(ModelBasedEnvBase):
-    """State: a clock ``t``; reward ``-||action - target(t)||^2`` per step; actions in [-2, 2]^2."""
-
-    def __init__(self):
-        super().__init__(TensorDictModule(TrackTarget(), ["t", "action"], ["t", "reward"]), batch_size=torch.Size([]))
-        self.observation_spec = Composite(t=Unbounded((1,)), shape=())
-        self.action_spec = Bounded(-2 * torch.ones(2), 2 * torch.ones(2), (2,))
-        self.reward_spec = Unbounded((1,))
-
-    def _reset(self, tensordict=None, **kwargs):
-        return TensorDict({"t": torch.zeros(1)}, [])
-
-
-def states(*batch, t=0.0):
-    return TensorDict({"t": torch.full((*batch, 1), t)}, list(batch))
-
-
-def cost(plan, state):
-    """``sum_t ||plan_t - target_t||^2`` per row: what the planners minimise (optimum 0)."""
-    times = state["t"].unsqueeze(-2) + torch.arange(plan.shape[-2]).view(-1, 1)
-    return (plan - target(times)).pow(2).sum((-1, -2))
 
 
 def tiny_dino_env(action_dim=4, bound=3.0):

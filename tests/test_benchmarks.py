@@ -1,0 +1,112 @@
+"""Smoke runs of the benchmark scripts (tiny sizes; no timing assertions) and the equivalence of
+the reference-style predictor with ours, so plan_speed's speedup compares equal computations."""
+import importlib.util
+import json
+from pathlib import Path
+
+import torch
+
+from dinowm_rl import DinoWMEnv, DinoWorldModel, WorldModelConfig
+
+BENCHMARKS = Path(__file__).resolve().parents[1] / "benchmarks"
+
+
+def load(name: str):
+    spec = importlib.util.spec_from_file_location(f"benchmarks_{name}", BENCHMARKS / f"{name}.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def last_json(capsys) -> dict:
+    lines = [line for line in capsys.readouterr().out.splitlines() if line.strip()]
+    return json.loads(lines[-1])
+
+
+TINY = ["--resolution", "28", "--depth", "1", "--heads", "2", "--dim-head", "8", "--mlp-dim", "32",
+        "--samples", "8", "--iterations", "1", "--horizon", "2", "--repeats", "1", "--matmul-size", "128",
+        "--forward-batch", "2"]
+
+
+def test_plan_speed_prints_json(capsys):
+    load("plan_speed").main(TINY + ["--reference-style", "--precision", "bf16", "--episodes", "2"])
+    out = last_json(capsys)
+    for key in ("seconds_per_plan", "flops_per_plan", "matmul_peak_flops", "fraction_of_matmul_peak",
+                "peak_memory_bytes"):
+        assert out[key] > 0, key
+    assert out["speedup_vs_reference_style"] > 0
+    assert out["reference_style"]["flops_per_plan"] > out["flops_per_plan"]  # it does strictly more work
+
+
+def test_plan_quality_prints_json(capsys):
+    load("plan_quality").main(["--planners", "cem,mppi", "--budgets", "1,2", "--states", "2", "--samples", "8",
+                               "--horizon", "2", "--emb-dim", "8", "--num-patches", "4", "--depth", "1",
+                               "--heads", "2", "--dim-head", "4", "--mlp-dim", "16"])
+    out = last_json(capsys)
+    assert out["known_sequence_cost"] < 1e-5  # a zero-cost plan exists
+    assert set(out["planners"]) == {"cem", "mppi"}
+    for entry in out["planners"].values():
+        assert {"seconds_to_match_cem", "speedup_at_equal_cost"} <= set(entry)
+    assert out["planners"]["cem"]["speedup_at_equal_cost"] is not None  # cem matches its own anchor cost
+
+
+def tiny_model():
+    torch.manual_seed(0)
+    cfg = WorldModelConfig(emb_dim=8, num_patches=4, history=3, action_dim=10, proprio_dim=4,
+                           depth=2, heads=2, dim_head=4, mlp_dim=16)
+    return DinoWorldModel(cfg).eval()
+
+
+def test_reference_predictor_matches_ours():
+    ref = load("reference_style")
+    model = tiny_model()
+    net = model.predictor
+    reference = ref.ReferencePredictor(net)
+    assert not list(reference.parameters()) or all(
+        a is b for a, b in zip(reference.parameters(), net.parameters()))  # the same weights, not copies
+    with torch.no_grad():
+        for t in (1, 2, 3):
+            x = torch.randn(5, t, 4, net.pos_embedding.shape[-1])
+            torch.testing.assert_close(reference(x), net(x), atol=1e-5, rtol=1e-5)
+            torch.testing.assert_close(reference(x)[:, -1:], net(x, last_frame_only=True), atol=1e-5, rtol=1e-5)
+        z, p, a = torch.randn(5, 3, 4, 8), torch.randn(5, 3, 10), torch.randn(5, 3, 10)
+        for ours, theirs in zip(model.predict_next(z, p, a), ref.ReferenceWorldModel(model).predict_next(z, p, a)):
+            torch.testing.assert_close(theirs, ours, atol=1e-5, rtol=1e-5)
+
+
+def test_reference_style_env_matches_ours():
+    """Same steps from the same state, including the re-encoded start frame (an encoder stub)."""
+    ref = load("reference_style")
+    model = tiny_model()
+    low, high = -torch.ones(10), torch.ones(10)
+    ours = DinoWMEnv(model, low, high)
+    pixels = torch.randint(0, 256, (2, 6, 6, 3), dtype=torch.uint8)
+    weight = torch.randn(6 * 6 * 3, 4 * 8)
+
+    def encoder(x):  # (B, S, S, 3) uint8 -> (B, P, E)
+        return (x.flatten(1).float() / 255 @ weight).view(-1, 4, 8)
+
+    theirs = ref.ReferenceStyleEnv(model, low, high, encoder=encoder)
+    theirs.start_pixels = pixels
+    z = torch.randn(2, 3, 4, 8)
+    z[:, -1] = encoder(pixels)
+    state = ours.make_state(z, torch.randn(2, 3, 4), torch.randn(2, 2, 10), torch.randn(2, 4, 8), torch.randn(2, 4))
+    start = state.unsqueeze(-1).expand(2, 6).to_tensordict()
+    actions = torch.rand(2, 6, 3, 10) * 2 - 1
+
+    class Replay:
+        t = 0
+
+        def __call__(self, td):
+            self.t += 1
+            return td.set("action", actions[..., self.t - 1, :])
+
+    results = []
+    for env in (ours, theirs):
+        with torch.no_grad():
+            results.append(env.rollout(3, policy=Replay(), auto_reset=False, tensordict=start.clone(),
+                                       break_when_any_done=False))
+    torch.testing.assert_close(results[1]["next", "goal_distance"], results[0]["next", "goal_distance"],
+                               atol=1e-5, rtol=1e-4)
+    torch.testing.assert_close(results[1]["next", "visual_history"], results[0]["next", "visual_history"],
+                               atol=1e-5, rtol=1e-4)
