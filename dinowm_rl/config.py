@@ -309,3 +309,35 @@ def resolve_device(name: str) -> torch.device:
     if device.type == "cuda" and not torch.cuda.is_available():
         raise ConfigError("config key 'device' asks for cuda but no GPU is visible; use device=cpu or auto.")
     return device
+
+
+# -- the schema Hydra composes against ----------------------------------------------------------
+@dataclass
+class RunSchema:
+    """What ``recipes/conf/config.yaml`` composes against (its first default, ``dinowm_schema``):
+    Hydra checks the types of the fixed sections while composing; the groups whose options
+    depend on the chosen entry stay open dicts, checked by :func:`validate_config`."""
+
+    seed: int = 0
+    device: str = "auto"
+    progress: bool = True
+    out_dir: str = "runs"
+    stages: list = field(default_factory=lambda: list(STAGES))
+    data: DataConfig = field(default_factory=DataConfig)
+    train: TrainConfig = field(default_factory=TrainConfig)
+    eval: EvalConfig = field(default_factory=EvalConfig)
+    preset: PresetConfig = field(default_factory=PresetConfig)
+    env: dict = field(default_factory=dict)
+    encoder: dict = field(default_factory=dict)
+    model: dict = field(default_factory=dict)
+    planner: dict = field(default_factory=dict)
+
+
+def register_schema() -> None:
+    """Store :class:`RunSchema` in Hydra's ConfigStore as ``dinowm_schema`` (idempotent)."""
+    from hydra.core.config_store import ConfigStore
+
+    ConfigStore.instance().store(name="dinowm_schema", node=RunSchema)
+
+
+register_schema()

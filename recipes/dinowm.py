@@ -188,7 +188,8 @@ def check_overrides(argv: list[str]) -> None:
         with initialize_config_dir(config_dir=CONF, version_base="1.3"):
             compose("config", overrides=overrides)
     except (HydraException, OmegaConfBaseException) as err:
-        lines = [line.strip() for line in str(err).split("Config search path")[0].splitlines() if line.strip()]
+        text = str(err) + (f": {err.__cause__}" if err.__cause__ is not None else "")
+        lines = [line.strip() for line in text.split("Config search path")[0].splitlines() if line.strip()]
         print(f"[dinowm][ERROR] - config error: {' '.join(lines)}", file=sys.stderr)
         sys.exit(2)
 

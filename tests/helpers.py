@@ -3,6 +3,8 @@ from pathlib import Path
 
 from hydra import compose, initialize_config_dir
 
+import dinowm_rl.config  # noqa: F401  (registers the schema the config tree composes against)
+
 CONF = Path(__file__).resolve().parents[1] / "recipes" / "conf"
 
 TINY = [

@@ -39,12 +39,12 @@ def test_plan_speed_prints_json(capsys):
 
 
 def test_plan_quality_prints_json(capsys):
-    load("plan_quality").main(["--planners", "cem,mppi", "--budgets", "1,2", "--states", "2", "--samples", "8",
+    load("plan_quality").main(["--planners", "cem,gd", "--budgets", "1,2", "--states", "2", "--samples", "8",
                                "--horizon", "2", "--emb-dim", "8", "--num-patches", "4", "--depth", "1",
                                "--heads", "2", "--dim-head", "4", "--mlp-dim", "16"])
     out = last_json(capsys)
     assert out["known_sequence_cost"] < 1e-5  # a zero-cost plan exists
-    assert set(out["planners"]) == {"cem", "mppi"}
+    assert set(out["planners"]) == {"cem", "gd"}
     for entry in out["planners"].values():
         assert {"seconds_to_match_cem", "speedup_at_equal_cost"} <= set(entry)
     assert out["planners"]["cem"]["speedup_at_equal_cost"] is not None  # cem matches its own anchor cost

@@ -2,6 +2,7 @@
 # Groups: env, encoder, model, planner, preset (scale). `preset` comes last and overrides the others.
 # Every field is declared once, with its type and range, in dinowm_rl/config.py (RunConfig).
 defaults:
+  - dinowm_schema        # the typed schema (dinowm_rl.config.RunSchema), registered in Hydra's ConfigStore
   - _self_
   - env: pusht
   - encoder: dinov2_vits14
