@@ -92,7 +92,7 @@ def run(cfg: DictConfig) -> dict:
 
 
 def evaluate(settings: RunConfig, encoder, device, out: Path) -> dict:
-    """Planner and random baseline on the same episodes; writes planning.gif, returns results."""
+    """Planner, random baseline and oracle on the same episodes; writes planning.gif, returns results."""
     ckpt = pipeline.checkpoint_path(settings)
     model, payload = pipeline.load_world_model(ckpt, device, encoder=encoder)
     fs, ev = settings.env.frameskip, settings.eval
