@@ -109,9 +109,8 @@ def matmul_peak(device, size: int, repeats: int = 3) -> dict[str, float]:
     for name, dtype in (("fp32", torch.float32), ("bf16", torch.bfloat16)):
         a = torch.randn(size, size, device=device, dtype=dtype)
         b = torch.randn(size, size, device=device, dtype=dtype)
-        best, _ = timed(lambda: torch.mm(a, b), device, repeats)
+        best, _ = timed(lambda a=a, b=b: torch.mm(a, b), device, repeats)
         out[name] = 2 * size**3 / best
-        del a, b
     return out
 
 

@@ -312,25 +312,25 @@ def resolve_device(name: str) -> torch.device:
 
 
 # -- the schema Hydra composes against ----------------------------------------------------------
-@dataclass
-class RunSchema:
-    """What ``recipes/conf/config.yaml`` composes against (its first default, ``dinowm_schema``):
-    Hydra checks the types of the fixed sections while composing; the groups whose options
-    depend on the chosen entry stay open dicts, checked by :func:`validate_config`."""
+def _schema_of(run: type) -> type:
+    """:class:`RunConfig` as Hydra composes it (``dinowm_schema``): the same fixed sections,
+    type-checked while composing; the groups whose options depend on the chosen entry (`env`,
+    `encoder`, `model`, `planner`) stay open dicts, checked by :func:`validate_config`."""
+    open_groups = {*_GROUPS_WITH_OPTIONS, "planner"}
+    fields = []
+    for f in dataclasses.fields(run):
+        if f.name.endswith("_options"):
+            continue
+        if f.name in open_groups:
+            fields.append((f.name, dict, field(default_factory=dict)))
+        else:
+            fields.append((f.name, f.type, field(default=f.default, default_factory=f.default_factory)))
+    schema = dataclasses.make_dataclass("RunSchema", fields)
+    schema.__module__ = __name__  # its annotations name this module's sections
+    return schema
 
-    seed: int = 0
-    device: str = "auto"
-    progress: bool = True
-    out_dir: str = "runs"
-    stages: list = field(default_factory=lambda: list(STAGES))
-    data: DataConfig = field(default_factory=DataConfig)
-    train: TrainConfig = field(default_factory=TrainConfig)
-    eval: EvalConfig = field(default_factory=EvalConfig)
-    preset: PresetConfig = field(default_factory=PresetConfig)
-    env: dict = field(default_factory=dict)
-    encoder: dict = field(default_factory=dict)
-    model: dict = field(default_factory=dict)
-    planner: dict = field(default_factory=dict)
+
+RunSchema = _schema_of(RunConfig)
 
 
 def register_schema() -> None:

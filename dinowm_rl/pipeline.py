@@ -167,7 +167,7 @@ def _user_key(key: str) -> str:
 
 def check_checkpoint_matches(path: Path, cfg: RunConfig, for_resume: bool) -> dict:
     """Load ``path`` and refuse it if it was trained with other model-relevant settings."""
-    payload = load_checkpoint(path)
+    payload = load_checkpoint(path, mmap=True)  # only its config is read here; tensors are loaded later
     saved, now = payload["config"], dataclasses.asdict(cfg)
     differ = []
     for key in RESUME_KEYS if for_resume else MODEL_KEYS:
@@ -235,12 +235,12 @@ def build_encoder(cfg: RunConfig, device: torch.device | str = "cpu") -> FrozenE
     return encoder.to(device)
 
 
-def encode(cfg: RunConfig, dataset: TrajectoryDataset, encoder: FrozenEncoder) -> None:
-    """Build the on-disk latent cache (nothing to do when ``encoder.cache=false``)."""
+def encode(cfg: RunConfig, dataset: TrajectoryDataset, encoder: FrozenEncoder):
+    """Build the on-disk latent cache and return it (checked), or None when ``encoder.cache=false``."""
     if cfg.encoder.cache:
-        build_latent_cache(dataset, encoder, batch_size=cfg.encoder.batch_size, progress=cfg.progress)
-    else:
-        log.info("encoder.cache=false: frames are encoded on the fly while training; nothing to encode")
+        return build_latent_cache(dataset, encoder, batch_size=cfg.encoder.batch_size, progress=cfg.progress)
+    log.info("encoder.cache=false: frames are encoded on the fly while training; nothing to encode")
+    return None
 
 
 def open_latents(cfg: RunConfig, dataset: TrajectoryDataset, encoder: FrozenEncoder):

@@ -30,7 +30,7 @@ from dinowm_rl.evaluation.protocol import draw_eval_episodes
 from dinowm_rl.evaluation.runner import run_oracle_protocol, score_start_states
 from dinowm_rl.planners import make_planner
 from dinowm_rl.evaluation.closed_loop import MPCController, RandomActionPolicy
-from dinowm_rl.runtime import malloc_tuned, reexec_with_tuned_malloc
+from dinowm_rl.runtime import malloc_tuned, reexec_with_tuned_malloc, resolve_precision
 
 log = logging.getLogger("dinowm")
 
@@ -51,22 +51,28 @@ def run(cfg: DictConfig) -> dict:
         log.info("encoder %s, weights %s", encoder.info.name, encoder.info.weights_id)
 
     # 1. Offline data: scripted exploration in the real env, stored as a TorchRL memmap storage.
+    #    Opened (and checked) once; later stages reuse it.
+    dataset = None
     if "generate" in stages:
         t = time.time()
-        pipeline.generate(settings)
+        dataset = pipeline.generate(settings)
         timings["generate_s"] = time.time() - t
+    needs_data = bool(stages & {"encode", "train"}) or ("evaluate" in stages and settings.env.goal_source == "replay")
+    if dataset is None and needs_data:
+        dataset = pipeline.open_dataset(settings)
 
     # 2. Every frame encoded once into an on-disk latent cache, tied to its dataset.
+    latents = None
     if "encode" in stages:
         t = time.time()
-        pipeline.encode(settings, pipeline.open_dataset(settings), encoder)
+        latents = pipeline.encode(settings, dataset, encoder)
         timings["encode_s"] = time.time() - t
 
     # 3. Predictor trained by teacher forcing on latent windows.
     if "train" in stages:
         t = time.time()
-        dataset = pipeline.open_dataset(settings)
-        latents = pipeline.open_latents(settings, dataset, encoder)  # None for pixel-space models
+        if latents is None:
+            latents = pipeline.open_latents(settings, dataset, encoder)  # None for pixel-space models
         pipeline.mark_stale(out, pipeline.EVAL_OUTPUTS + pipeline.TRAIN_OUTPUTS)  # inputs checked: now replace
         splits = pipeline.split(settings, dataset.n_episodes)
         trainer = pipeline.train_world_model(settings, dataset, latents, splits, encoder, device)
@@ -80,7 +86,7 @@ def run(cfg: DictConfig) -> dict:
     # 4. Plan with the saved world model, as a TorchRL env, on the fixed protocol.
     t = time.time()
     pipeline.mark_stale(out, pipeline.EVAL_OUTPUTS)
-    results = evaluate(settings, encoder, device, out)
+    results = evaluate(settings, encoder, device, out, dataset)
     timings["evaluate_s"] = time.time() - t
     results.update({"timings": timings, "device": str(device), "malloc_tuned": malloc_tuned(),
                     "wall_time_s": time.time() - t_start})
@@ -91,8 +97,10 @@ def run(cfg: DictConfig) -> dict:
     return results
 
 
-def evaluate(settings: RunConfig, encoder, device, out: Path) -> dict:
-    """Planner, random baseline and oracle on the same episodes; writes planning.gif, returns results."""
+def evaluate(settings: RunConfig, encoder, device, out: Path, dataset=None) -> dict:
+    """Planner, random baseline and oracle on the same episodes; writes planning.gif, returns results.
+
+    ``dataset`` (replay goals) is opened here unless the caller already holds it."""
     ckpt = pipeline.checkpoint_path(settings)
     model, payload = pipeline.load_world_model(ckpt, device, encoder=encoder)
     fs, ev = settings.env.frameskip, settings.eval
@@ -107,7 +115,10 @@ def evaluate(settings: RunConfig, encoder, device, out: Path) -> dict:
     mpc = MPCController(model_env, mode=ev.mode)
 
     # Fixed protocol (docs/evaluation.md): goals from eval.seed, a fixed budget, no early stop.
-    dataset = pipeline.open_dataset(settings) if settings.env.goal_source == "replay" else None
+    if settings.env.goal_source != "replay":
+        dataset = None
+    elif dataset is None:
+        dataset = pipeline.open_dataset(settings)
     val_episodes = pipeline.split(settings, settings.data.n_episodes).val_episodes
     episodes = draw_eval_episodes(settings.env.goal_source, probe, ev.n_episodes, ev.seed, dataset=dataset,
                                   val_episodes=val_episodes, goal_offset=settings.env.goal_offset)
@@ -134,12 +145,13 @@ def evaluate(settings: RunConfig, encoder, device, out: Path) -> dict:
                             [f"ep{s['episode']} {'SUCCESS' if s['success'] else 'fail'}" for s in shown])
 
     summary = lambda r: {k: v for k, v in r.items() if k not in ("episodes", "frames")}  # noqa: E731
+    start = score_start_states(episodes, probe)  # the "do nothing" row
     data_spec = dataset.spec.to_dict() if dataset is not None else payload.get("dataset", {})
     info = encoder.info
     return {
         "success_rate": planned["success_rate"],
         "random_success_rate": random["success_rate"],
-        "do_nothing_success_rate": score_start_states(episodes, probe)["success_rate"],
+        "do_nothing_success_rate": start["success_rate"],
         "oracle_success_rate": oracle["success_rate"],  # CEM in the real simulator: uses simulator state
         "n_episodes": len(episodes),
         "eval_seed": ev.seed,
@@ -149,7 +161,7 @@ def evaluate(settings: RunConfig, encoder, device, out: Path) -> dict:
         "oracle_summary": summary(oracle),
         "oracle_episodes": oracle["episodes"],
         "mode": ev.mode,
-        "start_summary": score_start_states(episodes, probe),
+        "start_summary": start,
         "episodes": planned["episodes"],
         "random_episodes": random["episodes"],
         "plan_seconds": planned["seconds"],
@@ -164,7 +176,7 @@ def evaluate(settings: RunConfig, encoder, device, out: Path) -> dict:
         "preset_note": settings.preset.note,
         "sizes": {"resolution": info.resolution, "patches": info.num_patches,
                   "predictor": payload["world_model_config"], "planner": dict(settings.planner),
-                  "precision": model_env.transition.precision if hasattr(model_env, "transition") else ev.precision,
+                  "precision": resolve_precision(ev.precision, device),
                   # the data actually used (read from the dataset or checkpoint, not the config)
                   "dataset_episodes": data_spec.get("n_episodes"), "dataset_steps": data_spec.get("steps"),
                   "dataset_episodes_moving_object": dataset.meta.get("episodes_moving_object") if dataset else None,

@@ -21,14 +21,15 @@ import sys
 from pathlib import Path
 
 import hydra
-from omegaconf import DictConfig
+from omegaconf import DictConfig, OmegaConf
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from dinowm import CONF, check_overrides, evaluate  # noqa: E402
+from dinowm import run as run_recipe  # noqa: E402
 
 from dinowm_rl import pipeline  # noqa: E402
 from dinowm_rl.config import resolve_device, validate_config  # noqa: E402
-from dinowm_rl.data.atomic import write_json_atomic  # noqa: E402
+from dinowm_rl.data.atomic import publish, write_json_atomic  # noqa: E402
 from dinowm_rl.errors import DinoWMError  # noqa: E402
 from dinowm_rl.runtime import reexec_with_tuned_malloc  # noqa: E402
 
@@ -56,9 +57,12 @@ def run(cfg: DictConfig) -> list[dict]:
     settings = validate_config(cfg)
     device = resolve_device(settings.device)
     out = Path(settings.out_dir)
-    if not pipeline.checkpoint_path(settings).exists():  # train once, with the usual stages
-        _train(dataclasses.replace(settings, stages=["generate", "encode", "train"]), device)
+    if not pipeline.checkpoint_path(settings).exists():  # train once, with the recipe itself
+        train_cfg = cfg.copy()
+        OmegaConf.update(train_cfg, "stages", ["generate", "encode", "train"])
+        run_recipe(train_cfg)
     encoder = pipeline.build_encoder(settings, device)
+    dataset = pipeline.open_dataset(settings) if settings.env.goal_source == "replay" else None
     ev, fs = settings.eval, settings.env.frameskip
     batches = -(-ev.n_episodes // ev.parallel)  # planner calls plan `parallel` episodes at once
     table = []
@@ -68,7 +72,7 @@ def run(cfg: DictConfig) -> list[dict]:
         row = dataclasses.replace(settings, planner=planner, eval=row_eval, stages=["evaluate"])
         pipeline.preflight(row)
         log.info("row %s: planner=%s eval.mode=%s", label, planner["name"], mode)
-        r = evaluate(row, encoder, device, out)
+        r = evaluate(row, encoder, device, out, dataset)
         plans = 1 if mode == "open_loop" else -(-(ev.budget // fs) // ev.actions_per_plan)  # per episode
         table.append({"row": label, "planner": planner["name"], "mode": mode, "success_rate": r["success_rate"],
                       "seconds_per_plan": r["plan_seconds"] / (batches * plans), "plans_per_episode": plans,
@@ -81,16 +85,6 @@ def run(cfg: DictConfig) -> list[dict]:
                       "plans_per_episode": None, "n_episodes": ev.n_episodes, "planner_options": {}})
     write_tables(out, table, settings)
     return table
-
-
-def _train(settings, device) -> None:
-    pipeline.preflight(settings)
-    pipeline.generate(settings)
-    encoder = pipeline.build_encoder(settings, device)
-    dataset = pipeline.open_dataset(settings)
-    pipeline.encode(settings, dataset, encoder)
-    latents = pipeline.open_latents(settings, dataset, encoder)
-    pipeline.train_world_model(settings, dataset, latents, pipeline.split(settings, dataset.n_episodes), encoder, device)
 
 
 def write_tables(out: Path, table: list[dict], settings) -> None:
@@ -109,7 +103,7 @@ def write_tables(out: Path, table: list[dict], settings) -> None:
     for name, text in (("planner_comparison.md", md), ("planner_comparison.csv", buf.getvalue())):
         tmp = out / f".{name}.tmp"
         tmp.write_text(text)
-        tmp.replace(out / name)
+        publish(tmp, out / name)
     write_json_atomic(out / "planner_comparison.json", {"rows": table})
     log.info("planner comparison written to %s", out / "planner_comparison.md")
 

@@ -100,3 +100,20 @@ def test_on_the_fly_latents_match_the_cache(tmp_path):
     live = EncodedOnTheFly(ds, enc)
     assert live.shape == cache.shape
     torch.testing.assert_close(live[rows], cache[rows], atol=2e-2, rtol=1e-2)
+
+
+def test_a_kill_between_moving_aside_and_replacing_keeps_the_old_folder(tmp_path):
+    """staged_directory moves an old folder aside before renaming the new one in; if a run dies
+    in between, the next run puts the old folder back (it is never left with neither)."""
+    from dinowm_rl.data.atomic import OWNER_MARKER, staged_directory
+
+    final = tmp_path / "ds"
+    with staged_directory(final, "dataset", "data.dir") as tmp:
+        (tmp / "v").write_text("old")
+    aside = tmp_path / ".ds.replaced-999999999"  # as a killed run leaves it
+    final.rename(aside)
+    with staged_directory(final, "dataset", "data.dir") as tmp:
+        assert (final / "v").read_text() == "old"  # restored before anything else happens
+        (tmp / "v").write_text("new")
+    assert (final / "v").read_text() == "new" and (final / OWNER_MARKER).exists()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["ds"]

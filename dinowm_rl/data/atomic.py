@@ -128,13 +128,24 @@ def staged_directory(final: Path, kind: str, key: str) -> Iterator[Path]:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
     check_replaceable(final, kind, key)
+    # A folder cannot be renamed onto a non-empty one: move the old one aside (under a name of
+    # ours), move the new one in, then delete the old. A kill in between leaves the old folder
+    # under `.<name>.replaced-<pid>`, which the next run moves back (see _remove_abandoned_partials).
+    aside = final.with_name(f".{final.name}.replaced-{os.getpid()}")
     if final.exists():
-        shutil.rmtree(final)
+        os.replace(final, aside)
     os.replace(tmp, final)
+    shutil.rmtree(aside, ignore_errors=True)
 
 
 def _remove_abandoned_partials(final: Path) -> None:
-    """Delete our staging folders left by killed runs (their process no longer exists)."""
+    """Undo what killed runs left: an old folder moved aside but not replaced goes back to
+    ``final``; staging folders (ours, or empty) of processes that no longer exist are deleted."""
+    for aside in final.parent.glob(f".{final.name}.replaced-*"):
+        if not final.exists() and owner_kind(aside) is not None:
+            os.replace(aside, final)  # the replacement never arrived: keep the old version
+        elif owner_kind(aside) is not None:
+            shutil.rmtree(aside, ignore_errors=True)  # the replacement arrived: the old one is garbage
     for stale in final.parent.glob(f".{final.name}.partial-*"):
         try:
             pid = int(stale.name.rsplit("-", 1)[1])

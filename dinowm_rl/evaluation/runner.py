@@ -30,7 +30,9 @@ def run_protocol(mpc: MPCController, make_envs, scorer, episodes: list[EvalEpiso
     for start in tqdm(range(0, len(episodes), parallel), desc=desc, unit="batch", disable=not progress):
         chunk = episodes[start : start + parallel]
         torch.manual_seed(seed * 7919 + start)  # planner sampling is reproducible per batch
-        envs = batches.get(len(chunk)) or batches.setdefault(len(chunk), make_envs(len(chunk)))
+        if len(chunk) not in batches:
+            batches[len(chunk)] = make_envs(len(chunk))
+        envs = batches[len(chunk)]
         goal = TensorDict({"pixels": torch.as_tensor(np.stack([ep.goal_pixels for ep in chunk])),
                            "proprio": torch.as_tensor(np.stack([ep.goal_proprio for ep in chunk]))},
                           batch_size=[len(chunk)])

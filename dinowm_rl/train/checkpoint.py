@@ -27,14 +27,16 @@ def save_checkpoint(path: Path, payload: dict) -> None:
     publish(tmp, path)
 
 
-def load_checkpoint(path: Path, map_location: str | torch.device = "cpu") -> dict:
+def load_checkpoint(path: Path, map_location: str | torch.device = "cpu", mmap: bool = False) -> dict:
+    """The payload of ``path`` (``weights_only``); with ``mmap`` tensors are mapped, not read, for
+    callers that need only the metadata."""
     path = Path(path)
     if not path.is_file():
         raise CheckpointError(
             f"checkpoint {str(path)!r} does not exist; train first (stage `train`), or point `eval.checkpoint` at an existing last.pt."
         )
     try:
-        payload = torch.load(path, map_location=map_location, weights_only=True)
+        payload = torch.load(path, map_location=map_location, weights_only=True, mmap=mmap)
     except Exception as err:
         raise CheckpointError(
             f"checkpoint {str(path)!r} is unreadable or truncated ({load_failure_reason(err)}); "
