@@ -138,25 +138,33 @@ def staged_directory(final: Path, kind: str, key: str) -> Iterator[Path]:
     shutil.rmtree(aside, ignore_errors=True)
 
 
+def _left_by_dead_process(path: Path) -> bool:
+    """Whether ``path`` (named ``...-<pid>``) was left by a process that no longer runs (or by this one)."""
+    try:
+        pid = int(path.name.rsplit("-", 1)[1])
+        if pid != os.getpid():
+            os.kill(pid, 0)  # raises if no such process
+            return False
+        return True
+    except (ValueError, ProcessLookupError):
+        return True
+    except PermissionError:  # another user's live process
+        return False
+
+
 def _remove_abandoned_partials(final: Path) -> None:
     """Undo what killed runs left: an old folder moved aside but not replaced goes back to
     ``final``; staging folders (ours, or empty) of processes that no longer exist are deleted."""
     for aside in final.parent.glob(f".{final.name}.replaced-*"):
-        if not final.exists() and owner_kind(aside) is not None:
+        if not _left_by_dead_process(aside) or owner_kind(aside) is None:
+            continue
+        if not final.exists():
             os.replace(aside, final)  # the replacement never arrived: keep the old version
-        elif owner_kind(aside) is not None:
+        else:
             shutil.rmtree(aside, ignore_errors=True)  # the replacement arrived: the old one is garbage
     for stale in final.parent.glob(f".{final.name}.partial-*"):
-        try:
-            pid = int(stale.name.rsplit("-", 1)[1])
-            os.kill(pid, 0)  # raises if no such process
-            if pid == os.getpid():
-                raise ProcessLookupError
-        except (ValueError, ProcessLookupError):
-            if owner_kind(stale) is not None or not any(stale.iterdir()):
-                shutil.rmtree(stale, ignore_errors=True)
-        except PermissionError:  # another user's live process: leave it
-            pass
+        if _left_by_dead_process(stale) and (owner_kind(stale) is not None or not any(stale.iterdir())):
+            shutil.rmtree(stale, ignore_errors=True)
 
 
 def read_complete_marker(folder: Path) -> dict | None:
