@@ -158,7 +158,12 @@ class EnvConfig(Checked):
     frameskip: int = field(default=5, metadata=POSITIVE)  # raw actions per action token
     alpha: float = field(default=1.0, metadata=NON_NEGATIVE)  # proprio weight in the planning cost
     goal_offset: int = field(default=25, metadata=POSITIVE)  # env steps from start to goal (replay goals)
-    goal_source: str = field(default="replay", metadata=one_of("replay", "random"))  # how evaluation goals are drawn
+    # how evaluation goals are drawn: replay (validation segments) | random (env.sample_episode) |
+    # explore (the env's explorer run goal_offset steps from a sample_episode start)
+    goal_source: str = field(default="replay", metadata=one_of("replay", "random", "explore"))
+    # constructor options replacing the training ones in the evaluation env only: held-out layouts,
+    # shapes or particle counts (wall_random, pushobj, granular_random)
+    eval_options: dict = field(default_factory=dict)
 
 
 @dataclass

@@ -46,10 +46,17 @@ def preflight(cfg: RunConfig) -> None:
     """Every check that needs no data: names, options, folders, checkpoints. Raises user errors."""
     env_cls = ENVS.get(cfg.env.name)
     check_entry_options("env", env_cls.__init__, cfg.env_options, skip=("self", "render_size", "seed"))
+    check_entry_options("env.eval_options", env_cls.__init__, cfg.env.eval_options, skip=("self", "render_size", "seed"))
     try:  # option values: the env's constructor checks them (cheap: no episode is run)
-        make_eval_env(cfg).close()
+        train_env = make_env(cfg.env.name, render_size=cfg.env.render_size, **cfg.env_options)
+        eval_env = make_eval_env(cfg)
     except (ValueError, TypeError) as err:
         raise ConfigError(f"env={cfg.env.name}: {err}") from None
+    for dim in ("action_dim", "proprio_dim"):  # the world model trained on one plans in the other
+        if getattr(train_env, dim) != getattr(eval_env, dim):
+            raise ConfigError(f"config key 'env.eval_options'={cfg.env.eval_options} changes the env's {dim} "
+                              f"({getattr(train_env, dim)} -> {getattr(eval_env, dim)}); the world model needs it unchanged.")
+    train_env.close(), eval_env.close()
     check_entry_options("encoder", ENCODERS.get(cfg.encoder.name), cfg.encoder_options, skip=ENCODER_COMMON)
     model_options(cfg)
     entry = PLANNERS.get(cfg.planner["name"])
@@ -357,9 +364,14 @@ def normalized_action_bounds(env, frameskip: int, action_norm: Normalizer) -> tu
     return (low - mean) / std, (high - mean) / std
 
 
+def eval_env_options(cfg: RunConfig) -> dict:
+    """The evaluation env's constructor options: the training ones, with ``env.eval_options`` on top."""
+    return {**cfg.env_options, **cfg.env.eval_options}
+
+
 def make_eval_env(cfg: RunConfig):
-    """A fresh real env as the config describes it."""
-    return make_env(cfg.env.name, render_size=cfg.env.render_size, **cfg.env_options)
+    """A fresh real env for evaluation, as the config describes it (``env.eval_options`` applied)."""
+    return make_env(cfg.env.name, render_size=cfg.env.render_size, **eval_env_options(cfg))
 
 
 def make_eval_envs(cfg: RunConfig, n: int):
@@ -369,5 +381,5 @@ def make_eval_envs(cfg: RunConfig, n: int):
 
     from torchrl.envs import ParallelEnv, SerialEnv
 
-    factory = partial(make_env, cfg.env.name, render_size=cfg.env.render_size, **cfg.env_options)
+    factory = partial(make_env, cfg.env.name, render_size=cfg.env.render_size, **eval_env_options(cfg))
     return (ParallelEnv if cfg.eval.parallel_envs else SerialEnv)(n, factory)

@@ -91,6 +91,10 @@ def run(cfg: DictConfig) -> dict:
     results.update({"timings": timings, "device": str(device), "malloc_tuned": malloc_tuned(),
                     "wall_time_s": time.time() - t_start})
     write_json_atomic(out / "results.json", results)
+    if results["metric"] == "chamfer":
+        log.info("chamfer distance %.3f (random %.3f, do nothing %.3f, oracle in the simulator %.3f) over %d episodes",
+                 results["chamfer_distance"], results["random_chamfer_distance"],
+                 results["do_nothing_chamfer_distance"], results["oracle_chamfer_distance"], results["n_episodes"])
     log.info("success %.3f (random %.3f, do nothing %.3f, oracle in the simulator %.3f) over %d episodes; results in %s",
              results["success_rate"], results["random_success_rate"], results["start_summary"]["success_rate"],
              results["oracle_success_rate"], results["n_episodes"], out / "results.json")
@@ -148,11 +152,21 @@ def evaluate(settings: RunConfig, encoder, device, out: Path, dataset=None) -> d
     start = score_start_states(episodes, probe)  # the "do nothing" row
     data_spec = dataset.spec.to_dict() if dataset is not None else payload.get("dataset", {})
     info = encoder.info
+    headline = {}
+    if probe.metric == "chamfer":  # particle and rope envs: the paper reports the mean chamfer distance
+        for name, r in (("", planned), ("random_", random), ("do_nothing_", start), ("oracle_", oracle)):
+            headline[f"{name}chamfer_distance"] = r.get("mean_chamfer_dist", float("nan"))
     return {
+        "metric": probe.metric,
+        **headline,
         "success_rate": planned["success_rate"],
         "random_success_rate": random["success_rate"],
         "do_nothing_success_rate": start["success_rate"],
         "oracle_success_rate": oracle["success_rate"],  # CEM in the real simulator: uses simulator state
+        # Wilson 95 % intervals of the success rates over these episodes
+        "success_rate_ci95": planned.get("success_rate_ci95"),
+        "random_success_rate_ci95": random.get("success_rate_ci95"),
+        "oracle_success_rate_ci95": oracle.get("success_rate_ci95"),
         "n_episodes": len(episodes),
         "eval_seed": ev.seed,
         "goal_source": settings.env.goal_source,

@@ -109,6 +109,9 @@ class GoalEnv(EnvBase):  # EnvBase's metaclass is an ABCMeta: abstract methods a
 
     # reset(td, set_state=True) is honoured (a ``state`` entry is, with or without it)
     _supports_set_state = True
+    #: The figure the paper reports for this env: ``"success"`` (success rate over episodes) or
+    #: ``"chamfer"`` (mean ``chamfer_dist`` of :meth:`score`, lower is better; particle and rope envs).
+    metric: str = "success"
 
     def __init__(self, render_size: int = 224, seed: int | None = None, action_max: float = 1.0, **kwargs):
         if isinstance(render_size, bool) or not isinstance(render_size, (int, np.integer)) or render_size <= 0:
@@ -196,6 +199,16 @@ class GoalEnv(EnvBase):  # EnvBase's metaclass is an ABCMeta: abstract methods a
     def make_explorer(self, seed: int) -> TensorDictModuleBase:
         """A scripted data-collection policy (reads ``state``, writes ``action``) for one trajectory;
         all its randomness comes from ``seed``. Usually a :class:`StatePolicy`."""
+
+    def sample_episode(self, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+        """A random evaluation ``(start_state, goal_state)`` pair, drawn only from ``rng``.
+
+        The ``random`` goal source uses both; the ``explore`` source uses the start only (its goal
+        is where the env's explorer gets to). The default draws two independent
+        :meth:`sample_state`; envs override it where the paper constrains the pair (Wall: start and
+        goal in different rooms; Granular: the goal gathers the particles into a square).
+        """
+        return self.sample_state(rng), self.sample_state(rng)
 
     def success_thresholds(self) -> dict[str, float]:
         """The threshold under which each ``score`` distance counts as reached (``{}`` if unknown);

@@ -17,6 +17,16 @@ if TYPE_CHECKING:
 ENVS: Registry[type[GoalEnv]] = Registry("env")
 ENVS.add_lazy("pusht", "dinowm_rl.envs.pusht:PushTEnv", requires=("pymunk",), pip="pip install pymunk")
 ENVS.add_lazy("point", "dinowm_rl.envs.point:PointEnv")
+MUJOCO = dict(pip="pip install mujoco dm-control gymnasium-robotics  (render headless with MUJOCO_GL=egl)")
+ENVS.add_lazy("pointmaze", "dinowm_rl.envs.pointmaze:PointMazeEnv", requires=("mujoco", "gymnasium_robotics"), **MUJOCO)
+ENVS.add_lazy("wall", "dinowm_rl.envs.wall:WallEnv")
+ENVS.add_lazy("wall_random", "dinowm_rl.envs.wall:RandomWallEnv")
+ENVS.add_lazy("reacher", "dinowm_rl.envs.reacher:ReacherEnv", requires=("mujoco", "dm_control"), **MUJOCO)
+ENVS.add_lazy("pushobj", "dinowm_rl.envs.pushobj:PushObjEnv", requires=("pymunk",), pip="pip install pymunk")
+ENVS.add_lazy("granular", "dinowm_rl.envs.granular:GranularEnv", requires=("pymunk",), pip="pip install pymunk")
+ENVS.add_lazy("granular_random", "dinowm_rl.envs.granular:RandomCountGranularEnv", requires=("pymunk",),
+              pip="pip install pymunk")
+ENVS.add_lazy("rope", "dinowm_rl.envs.rope:RopeEnv", requires=("pymunk",), pip="pip install pymunk")
 
 
 def make_env(name: str, **options: Any) -> GoalEnv:

@@ -5,8 +5,14 @@
     actions are replayed from its state for ``goal_offset`` env steps (25 = frameskip 5 x
     horizon 5 for PushT), and the state and image reached are the goal. Replaying guarantees
     the goal is reachable in this simulator.
-  - ``random``: start and goal states are drawn independently by ``env.sample_state`` (the
-    paper's protocol for PointMaze, Wall and Reacher).
+  - ``random``: start and goal states are drawn by ``env.sample_episode``: independently (the
+    paper's protocol for PointMaze and Reacher) unless the env constrains the pair (Wall: different
+    rooms; Granular: particles gathered in a square; Rope: the start shifted or rotated).
+  - ``explore``: the start is drawn by ``env.sample_episode`` and the env's own explorer runs
+    ``goal_offset`` env steps from it; where it gets is the goal (reachable, and needs no dataset:
+    PushObj's unseen shapes).
+  The evaluation env is built with ``env.eval_options`` on top of the training options, so held-out
+  layouts, shapes or particle counts appear only there.
 * Each episode gets a fixed budget of ``budget`` env steps, executed as action tokens of
   ``frameskip`` raw actions; planning never stops early and never sees simulator success.
 * Success is judged once, by ``env.score(goal_state, final_state)``, after the budget.
@@ -71,23 +77,47 @@ def sample_eval_episodes(
     return episodes
 
 
+def _episode(index: int, env, start_state, goal_td: TensorDict) -> EvalEpisode:
+    """An :class:`EvalEpisode` whose goal is the observation ``goal_td`` of ``env``."""
+    return EvalEpisode(index, -1, -1, np.asarray(start_state, np.float64), goal_td["state"].numpy().astype(np.float64),
+                       goal_td["pixels"].numpy().copy(), goal_td["proprio"].numpy().copy())
+
+
 def random_goal_episodes(env, n_episodes: int, seed: int) -> list[EvalEpisode]:
-    """``n_episodes`` pairs of independently drawn start and goal states (``env.sample_state``)."""
+    """``n_episodes`` start/goal pairs drawn by ``env.sample_episode`` (independent states unless the
+    env constrains the pair, e.g. Wall's start and goal in different rooms)."""
     rng = np.random.default_rng(seed)
     episodes = []
     for i in range(n_episodes):
-        start_state, goal_state = env.sample_state(rng), env.sample_state(rng)
-        td = reset_to(env, goal_state)
-        episodes.append(EvalEpisode(i, -1, -1, np.asarray(start_state, np.float64), td["state"].numpy().astype(np.float64),
-                                    td["pixels"].numpy().copy(), td["proprio"].numpy().copy()))
+        start_state, goal_state = env.sample_episode(rng)
+        episodes.append(_episode(i, env, start_state, reset_to(env, goal_state)))
     return episodes
+
+
+def explored_goal_episodes(env, n_episodes: int, seed: int, goal_offset: int) -> list[EvalEpisode]:
+    """``n_episodes`` pairs whose goal is where the env's explorer gets in ``goal_offset`` steps from a
+    ``sample_episode`` start: reachable goals without a dataset (e.g. PushObj's unseen shapes)."""
+    rng = np.random.default_rng(seed)
+    episodes = []
+    for i in range(n_episodes):
+        start_state, _ = env.sample_episode(rng)
+        explorer = env.make_explorer(int(rng.integers(2**31)))
+        rollout = env.rollout(goal_offset, explorer, auto_reset=False, tensordict=reset_to(env, start_state),
+                              break_when_any_done=False)
+        episodes.append(_episode(i, env, start_state, rollout[-1]["next"]))
+    return episodes
+
+
+GOAL_SOURCES = ("replay", "random", "explore")
 
 
 def draw_eval_episodes(goal_source: str, env, n_episodes: int, seed: int, dataset: TrajectoryDataset | None = None,
                        val_episodes: torch.Tensor | None = None, goal_offset: int = 25) -> list[EvalEpisode]:
-    """The evaluation episodes of ``goal_source`` (``replay`` or ``random``, see module doc)."""
+    """The evaluation episodes of ``goal_source`` (``replay``, ``random`` or ``explore``, see module doc)."""
     if goal_source == "replay":
         return sample_eval_episodes(dataset, val_episodes, env, n_episodes, goal_offset, seed)
     if goal_source == "random":
         return random_goal_episodes(env, n_episodes, seed)
-    raise ValueError(f"env.goal_source must be 'replay' or 'random', got {goal_source!r}")
+    if goal_source == "explore":
+        return explored_goal_episodes(env, n_episodes, seed, goal_offset)
+    raise ValueError(f"env.goal_source must be one of {GOAL_SOURCES}, got {goal_source!r}")

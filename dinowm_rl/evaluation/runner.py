@@ -72,11 +72,27 @@ def run_oracle_protocol(make_env, scorer, episodes: list[EvalEpisode], budget_to
             "uses_simulator_state": True}
 
 
+def wilson_interval(successes: int, n: int, z: float = 1.959964) -> tuple[float, float]:
+    """The Wilson score 95 % interval of a binomial success rate (sensible at 0 and n successes too).
+
+    Examples:
+        >>> [round(v, 3) for v in wilson_interval(0, 20)]
+        [0.0, 0.161]
+    """
+    if n == 0:
+        return float("nan"), float("nan")
+    p = successes / n
+    centre = (p + z * z / (2 * n)) / (1 + z * z / n)
+    half = z * np.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / (1 + z * z / n)
+    return float(max(0.0, centre - half)), float(min(1.0, centre + half))
+
+
 def summarize(scores: list[dict]) -> dict:
-    """Success rate plus mean/median of every distance the env reports."""
+    """Success rate with its Wilson 95 % interval, plus mean/median of every distance the env reports."""
     if not scores:
         return {"success_rate": float("nan")}
-    out = {"success_rate": float(np.mean([s["success"] for s in scores]))}
+    successes = int(sum(bool(s["success"]) for s in scores))
+    out = {"success_rate": successes / len(scores), "success_rate_ci95": list(wilson_interval(successes, len(scores)))}
     for key in scores[0]:
         if key.endswith("_dist") or key.endswith("_distance"):
             values = [s[key] for s in scores]

@@ -9,6 +9,7 @@ defaults:
   - model: dinowm
   - planner: cem
   - preset: quick
+  - optional env_preset: ${env}_${preset}   # per-env sizes of a preset (env_preset/<env>_<preset>.yaml), if any
 
 seed: 0              # data, split, init and batch order flow from it (evaluation has its own eval.seed)
 device: auto         # auto | cpu | cuda | cuda:N
