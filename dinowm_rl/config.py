@@ -111,6 +111,8 @@ class DataConfig(Checked):
     n_episodes: int = field(default=200, metadata=check_that(lambda v: v >= 2, ">= 2 (train and validation need one each)"))
     steps: int = field(default=100, metadata=POSITIVE)  # actions per trajectory (frames = steps + 1)
     val_fraction: float = field(default=0.1, metadata=FRACTION)  # held-out trajectories (validation, eval goals)
+    # processes collecting trajectories; the dataset is the same for any count (one seed per episode)
+    workers: int = field(default=1, metadata=POSITIVE)
 
 
 @dataclass

@@ -218,7 +218,7 @@ _SPEC_KEYS = {"env": "env.name", "n_episodes": "data.n_episodes", "steps": "data
 
 def generate(cfg: RunConfig) -> TrajectoryDataset:
     """Generate the dataset (or reuse a complete one with the same spec)."""
-    return generate_dataset(dataset_spec(cfg), Path(cfg.data.dir), progress=cfg.progress)
+    return generate_dataset(dataset_spec(cfg), Path(cfg.data.dir), progress=cfg.progress, workers=cfg.data.workers)
 
 
 def open_dataset(cfg: RunConfig) -> TrajectoryDataset:

@@ -110,3 +110,11 @@ def test_reference_style_env_matches_ours():
                                atol=1e-5, rtol=1e-4)
     torch.testing.assert_close(results[1]["next", "visual_history"], results[0]["next", "visual_history"],
                                atol=1e-5, rtol=1e-4)
+
+
+def test_generate_speed_prints_json_and_one_dataset_per_seed(capsys):
+    out = load("generate_speed").main(["--envs", "point", "--workers", "1", "--episodes", "2", "--steps", "4",
+                                       "--render-size", "16"])
+    assert last_json(capsys) == out
+    assert out["runs"][0]["frames"] == 2 * 5 and out["runs"][0]["frames_per_s"] > 0
+    assert out["same_dataset_across_workers"] == {"point": True}

@@ -31,6 +31,14 @@ def test_generation_is_deterministic_and_well_formed(tmp_path):
     assert _digest(c) != _digest(a)
 
 
+def test_two_worker_processes_generate_the_same_dataset(tmp_path):
+    spec = DatasetSpec(env="pusht", n_episodes=4, steps=6, seed=2, render_size=16)
+    one = generate_dataset(spec, tmp_path / "one", progress=False, workers=1)
+    two = generate_dataset(spec, tmp_path / "two", progress=False, workers=2)
+    assert _digest(one) == _digest(two)
+    assert one.meta["digest"] == two.meta["digest"] and one.meta["episodes_moving_object"] == two.meta["episodes_moving_object"]
+
+
 def test_interrupted_generation_leaves_nothing_that_looks_complete(tmp_path, monkeypatch):
     calls = {"n": 0}
     real = dataset_module.collect_episode

@@ -49,8 +49,11 @@ class DatasetSpec:
         return asdict(self)
 
 
-def generate_dataset(spec: DatasetSpec, path: Path, progress: bool = True) -> "TrajectoryDataset":
+def generate_dataset(spec: DatasetSpec, path: Path, progress: bool = True, workers: int = 1) -> "TrajectoryDataset":
     """Generate ``spec`` into ``path`` (reusing it if a complete dataset with the same spec is there).
+
+    ``workers`` > 1 collects trajectories in that many processes; every episode has its own seed,
+    so the dataset is byte-for-byte the same for any number of workers.
 
     Holds a lock beside ``path`` while it works, so concurrent runs on one folder take turns
     (the second one then reuses the first one's dataset). A folder that is not one of our
@@ -68,24 +71,72 @@ def generate_dataset(spec: DatasetSpec, path: Path, progress: bool = True) -> "T
                 f"dataset folder {str(path)!r} holds a different dataset (spec {existing.get('spec')}); "
                 f"delete it or choose another `data.dir`."
             )
-        _generate_into(spec, path, progress)
+        _generate_into(spec, path, progress, workers)
     return TrajectoryDataset(path)
 
 
-def _generate_into(spec: DatasetSpec, path: Path, progress: bool) -> None:
-    env = make_env(spec.env, render_size=spec.render_size, **spec.env_options)
+class _EpisodeCollector:
+    """Collects episodes of one spec by index: the same episode whichever process asks for it.
+
+    Each episode ``ep`` seeds the env's start generator and the explorer with its own seed from
+    ``SeedSequence(spec.seed)``, so episodes do not depend on the order or process they run in.
+    """
+
+    def __init__(self, spec: DatasetSpec):
+        self.spec = spec
+        self.seeds = np.random.SeedSequence(spec.seed).generate_state(spec.n_episodes)  # one seed per episode
+        self.env = None  # built on first use, in the process that collects
+
+    def __call__(self, ep: int) -> tuple[TensorDict, bool]:
+        """Episode ``ep``'s rows, and whether it moved the object."""
+        if self.env is None:
+            self.env = make_env(self.spec.env, render_size=self.spec.render_size, **self.spec.env_options)
+        env, seed = self.env, int(self.seeds[ep])
+        env.set_seed(seed)
+        data = collect_episode(env, env.make_explorer(seed), self.spec.steps)
+        data["episode"] = torch.full((self.spec.steps + 1,), ep, dtype=torch.int64)
+        return data, bool(env.object_moved(data["state"][0].numpy(), data["state"][-1].numpy()))
+
+
+_WORKER_COLLECTOR: _EpisodeCollector | None = None
+
+
+def _init_worker(spec: DatasetSpec) -> None:
+    global _WORKER_COLLECTOR
+    torch.set_num_threads(1)  # one process per core: no oversubscription
+    _WORKER_COLLECTOR = _EpisodeCollector(spec)
+
+
+def _collect_in_worker(ep: int) -> tuple[TensorDict, bool]:
+    return _WORKER_COLLECTOR(ep)
+
+
+def _episodes(spec: DatasetSpec, workers: int):
+    """Yield the spec's episodes in order, collected here or by ``workers`` processes."""
+    if workers <= 1 or spec.n_episodes == 1:
+        collector = _EpisodeCollector(spec)
+        yield from map(collector, range(spec.n_episodes))
+        return
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+
+    # spawn: a fresh interpreter per worker (forking a process holding OpenGL/EGL or torch threads is unsafe)
+    context = multiprocessing.get_context("spawn")
+    with ProcessPoolExecutor(workers, mp_context=context, initializer=_init_worker, initargs=(spec,)) as pool:
+        yield from pool.map(_collect_in_worker, range(spec.n_episodes), chunksize=max(1, min(8, spec.n_episodes // (4 * workers))))
+
+
+def _generate_into(spec: DatasetSpec, path: Path, progress: bool, workers: int = 1) -> None:
     rows = spec.n_episodes * (spec.steps + 1)
-    seeds = np.random.SeedSequence(spec.seed).generate_state(spec.n_episodes)  # one seed per episode
     moved = 0
     with staged_directory(path, DATASET_KIND, "data.dir") as tmp:
         storage = LazyMemmapStorage(rows, scratch_dir=tmp)
-        for ep in tqdm(range(spec.n_episodes), desc=f"collect {spec.env}", disable=not progress, unit="ep"):
-            env.set_seed(int(seeds[ep]))
-            data = collect_episode(env, env.make_explorer(int(seeds[ep])), spec.steps)
-            data["episode"] = torch.full((spec.steps + 1,), ep, dtype=torch.int64)
+        episodes = _episodes(spec, workers)
+        for ep, (data, object_moved) in enumerate(tqdm(episodes, total=spec.n_episodes, desc=f"collect {spec.env} ({workers} proc)",
+                                       disable=not progress, unit="ep")):
+            moved += int(object_moved)
             start = ep * (spec.steps + 1)
             storage.set(torch.arange(start, start + spec.steps + 1), data)
-            moved += int(env.object_moved(data["state"][0].numpy(), data["state"][-1].numpy()))
         storage.dumps(tmp)
         del storage  # close the memmaps before hashing them
         files = [p.name for p in tmp.iterdir() if p.name not in (COMPLETE_MARKER, OWNER_MARKER)]

@@ -22,6 +22,7 @@ data:
   n_episodes: 200    # trajectories to collect with the env's scripted explorer
   steps: 100         # actions per trajectory
   val_fraction: 0.1  # share of trajectories held out for validation and evaluation goals
+  workers: 1         # processes collecting trajectories (same dataset for any count)
 
 train:
   epochs: 100
