@@ -173,11 +173,12 @@ class EncoderConfig(Checked):
     """Fields every encoder has; the rest of the `encoder` group go to the chosen encoder's factory."""
 
     _prefix = "encoder"
-    name: str = "dinov2_vits14"  # registry name (dinowm_rl.encoders.ENCODERS)
-    resolution: int = field(default=196, metadata=POSITIVE)  # encoder input px
+    name: str = "dinov2_vits14"  # registry name (dinowm_rl.encoders.ENCODERS.names()), or timm:<model>
+    # encoder input px; the encoder checks it (DINOv2: a multiple of 14); null: the encoder's default
+    resolution: int | None = field(default=None, metadata=POSITIVE)
     weights: str = "hub"  # hub | /path/to/file.pth|.safetensors | random (untrained)
-    mean: list = field(default_factory=lambda: [0.5, 0.5, 0.5])  # pixel normalisation
-    std: list = field(default_factory=lambda: [0.5, 0.5, 0.5])
+    mean: list | None = None  # pixel normalisation after scaling to [0, 1]; null: the encoder's own
+    std: list | None = None
     batch_size: int = field(default=64, metadata=POSITIVE)  # frames per forward when building the cache
     cache: bool = True  # encode every frame once to disk (false: on the fly)
 

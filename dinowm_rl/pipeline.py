@@ -21,7 +21,7 @@ from dinowm_rl.data import (DatasetSpec, FrameskipWindows, Normalizer, Trajector
 from dinowm_rl.data.atomic import check_replaceable, mark_owned
 from dinowm_rl.data.dataset import DATASET_KIND
 from dinowm_rl.data.latent_cache import EncodedOnTheFly, open_latent_cache
-from dinowm_rl.encoders import ENCODERS, FrozenEncoder, make_encoder
+from dinowm_rl.encoders import FrozenEncoder, encoder_factory, make_encoder
 from dinowm_rl.envs import ENVS, make_env
 from dinowm_rl.errors import CheckpointError, ConfigError, DataError
 from dinowm_rl.models.observation import Observer
@@ -57,7 +57,7 @@ def preflight(cfg: RunConfig) -> None:
             raise ConfigError(f"config key 'env.eval_options'={cfg.env.eval_options} changes the env's {dim} "
                               f"({getattr(train_env, dim)} -> {getattr(eval_env, dim)}); the world model needs it unchanged.")
     train_env.close(), eval_env.close()
-    check_entry_options("encoder", ENCODERS.get(cfg.encoder.name), cfg.encoder_options, skip=ENCODER_COMMON)
+    check_entry_options("encoder", encoder_factory(cfg.encoder.name), cfg.encoder_options, skip=ENCODER_COMMON)
     model_options(cfg)
     entry = PLANNERS.get(cfg.planner["name"])
     planner_config(cfg.planner["name"], planner_options(cfg))
@@ -141,7 +141,7 @@ def _check_creatable(folder: Path, key: str) -> None:
 
 #: config keys a trained model depends on: a checkpoint must agree on all of them
 MODEL_KEYS = ("model", "model_options", "env.name", "env.frameskip", "encoder.name", "encoder.weights",
-              "encoder.resolution", "encoder.mean", "encoder.std")
+              "encoder.resolution", "encoder.mean", "encoder.std", "encoder_options")
 #: resuming also continues the same data and batch order
 RESUME_KEYS = MODEL_KEYS + ("env_options", "seed", "data.n_episodes", "data.steps", "data.val_fraction", "env.render_size",
                             "train.batch_size", "train.max_steps_per_epoch")
@@ -236,9 +236,11 @@ def open_dataset(cfg: RunConfig) -> TrajectoryDataset:
 
 
 def build_encoder(cfg: RunConfig, device: torch.device | str = "cpu") -> FrozenEncoder:
+    """The configured frozen encoder; unset (null) resolution, mean and std take the encoder's own."""
     e = cfg.encoder
+    as_tuple = lambda v: tuple(v) if v is not None else None  # noqa: E731
     encoder = make_encoder(e.name, resolution=e.resolution, weights=str(e.weights), seed=cfg.seed,
-                           mean=tuple(e.mean), std=tuple(e.std), **cfg.encoder_options)
+                           mean=as_tuple(e.mean), std=as_tuple(e.std), **cfg.encoder_options)
     return encoder.to(device)
 
 
@@ -302,8 +304,7 @@ def train_world_model(cfg: RunConfig, dataset: TrajectoryDataset, latents, split
     extra = {
         "config": dataclasses.asdict(cfg),
         "normalizers": {"action": action_norm.to_dict(), "proprio": proprio_norm.to_dict()},
-        "encoder": {"name": encoder.info.name, "weights_id": encoder.info.weights_id,
-                    "resolution": encoder.info.resolution},
+        "encoder": encoder.info.describe(),  # load_world_model compares its cache_key
         "frameskip": fs,
         "dataset": {"fingerprint": dataset.fingerprint(), **dataset.spec.to_dict()},
     }
@@ -319,17 +320,17 @@ def load_world_model(path: str | Path, device="cpu", encoder: FrozenEncoder | No
     """A trained model from ``last.pt`` on any device, plus the checkpoint's metadata; the
     checkpoint names its `MODELS` entry, which rebuilds it.
 
-    With ``encoder``, refuse a checkpoint trained on other latents (encoder, weights or resolution).
+    With ``encoder``, refuse a checkpoint trained on other latents: the latent cache key (encoder,
+    architecture, feature kind, weights, resolution, normalisation) must be the same.
     """
     payload = load_checkpoint(Path(path), map_location=device)
     trained_on = payload.get("encoder", {})
-    if encoder is not None and trained_on:
-        now = {"name": encoder.info.name, "weights_id": encoder.info.weights_id, "resolution": encoder.info.resolution}
-        if now != trained_on:
-            raise CheckpointError(
-                f"checkpoint {str(path)!r} was trained on encoder latents {trained_on}, but the config gives {now}; "
-                f"set encoder.name/encoder.weights/encoder.resolution to match it."
-            )
+    if encoder is not None and trained_on and not encoder.info.matches(trained_on):
+        now = {k: v for k, v in encoder.info.describe().items() if k in trained_on}
+        raise CheckpointError(
+            f"checkpoint {str(path)!r} was trained on encoder latents {trained_on}, but the config gives {now}; "
+            f"set encoder.name/encoder.weights/encoder.resolution (and the encoder's options) to match it."
+        )
     entry = MODELS.get(payload.get("model_name", "dinowm"))
     model = entry.from_config(payload["world_model_config"])
     try:

@@ -13,9 +13,7 @@ Each planner's sizes are set here, at about the search budget of the configured 
 """
 from __future__ import annotations
 
-import csv
 import dataclasses
-import io
 import logging
 import sys
 from pathlib import Path
@@ -29,8 +27,8 @@ from dinowm import run as run_recipe  # noqa: E402
 
 from dinowm_rl import pipeline  # noqa: E402
 from dinowm_rl.config import resolve_device, validate_config  # noqa: E402
-from dinowm_rl.data.atomic import publish, write_json_atomic  # noqa: E402
 from dinowm_rl.errors import DinoWMError  # noqa: E402
+from dinowm_rl.evaluation.tables import Column, write_tables  # noqa: E402
 from dinowm_rl.runtime import reexec_with_tuned_malloc  # noqa: E402
 
 log = logging.getLogger("planner_comparison")
@@ -83,29 +81,21 @@ def run(cfg: DictConfig) -> list[dict]:
     for label, rate in extra:
         table.append({"row": label, "planner": "-", "mode": "mpc", "success_rate": rate, "seconds_per_plan": None,
                       "plans_per_episode": None, "n_episodes": ev.n_episodes, "planner_options": {}})
-    write_tables(out, table, settings)
+    write_planner_tables(out, table, settings)
     return table
 
 
-def write_tables(out: Path, table: list[dict], settings) -> None:
+COLUMNS = [Column("row", "row"), Column("success", "success_rate", "{:.2f}"),
+           Column("seconds per plan", "seconds_per_plan", "{:.2f}"), Column("plans per episode", "plans_per_episode")]
+CSV_KEYS = ["row", "planner", "mode", "success_rate", "seconds_per_plan", "plans_per_episode", "n_episodes"]
+
+
+def write_planner_tables(out: Path, table: list[dict], settings) -> None:
     """``planner_comparison.md`` / ``.csv`` / ``.json`` in ``out`` (each written whole, then renamed)."""
     head = f"Planners on {settings.env.name}, preset {settings.preset.name}, {settings.eval.n_episodes} episodes " \
            f"(eval.seed={settings.eval.seed}), budget {settings.eval.budget} env steps\n\n"
-    md = head + "| row | success | seconds per plan | plans per episode |\n| --- | --- | --- | --- |\n"
-    for r in table:
-        sec = f"{r['seconds_per_plan']:.2f}" if r["seconds_per_plan"] is not None else "-"
-        md += f"| {r['row']} | {r['success_rate']:.2f} | {sec} | {r['plans_per_episode'] or '-'} |\n"
-    buf = io.StringIO()
-    writer = csv.DictWriter(buf, fieldnames=["row", "planner", "mode", "success_rate", "seconds_per_plan",
-                                             "plans_per_episode", "n_episodes"], extrasaction="ignore")
-    writer.writeheader()
-    writer.writerows(table)
-    for name, text in (("planner_comparison.md", md), ("planner_comparison.csv", buf.getvalue())):
-        tmp = out / f".{name}.tmp"
-        tmp.write_text(text)
-        publish(tmp, out / name)
-    write_json_atomic(out / "planner_comparison.json", {"rows": table})
-    log.info("planner comparison written to %s", out / "planner_comparison.md")
+    paths = write_tables(out, "planner_comparison", head, COLUMNS, table, csv_keys=CSV_KEYS)
+    log.info("planner comparison written to %s", paths["md"])
 
 
 @hydra.main(config_path=CONF, config_name="config", version_base="1.3")

@@ -1,9 +1,12 @@
 """Every dataset frame encoded once, stored on disk, reused across epochs and runs.
 
-The cache lives in ``<dataset>/latents/<key>/`` where ``key`` names the encoder, its exact weights
-(file digest, hub URL or random seed) and resolution, so a different encoder never reads another's
-latents. Latents are stored as float16 ``(N, P, E)`` memmaps (half the disk; DINOv2's final-norm
-features are O(1-10), well inside float16's range) and read back as float32.
+The cache lives in ``<dataset>/latents/<key>/`` where ``key`` (:meth:`EncoderInfo.cache_key`)
+names the encoder, its architecture, feature kind (patch / cls / pooled), exact weights (file
+digest, hub URL or random seed), resolution and normalisation, so two encoders, or the CLS and
+patch features of one model, never read each other's latents. Keys of DINOv2 patch caches are
+the same as before feature kinds existed, so those caches stay valid. Latents are stored as
+float16 ``(N, P, E)`` memmaps (half the disk; DINOv2's final-norm features are O(1-10), and the
+other encoders' far inside float16's range too) and read back as float32.
 """
 from __future__ import annotations
 
@@ -131,6 +134,7 @@ def _encode_into(path: Path, dataset: TrajectoryDataset, encoder: FrozenEncoder,
         write_json_atomic(
             tmp / COMPLETE_MARKER,
             {"shape": list(shape), "encoder": info.name, "weights_id": info.weights_id,
-             "resolution": info.resolution, "dataset": dataset.fingerprint(),
+             "resolution": info.resolution, "feature": info.feature, "arch": info.arch or info.name,
+             "cache_key": info.cache_key(), "dataset": dataset.fingerprint(),
              "digest": content_digest(tmp, [LATENTS_FILE])},
         )

@@ -1,127 +1,90 @@
-"""DINOv2 ViT encoders: patch tokens after the final norm (``x_norm_patchtokens``).
+"""DINOv2 ViT encoders: the final-norm patch tokens (``x_norm_patchtokens``) or the CLS token.
 
-The architecture is timm's; weights come from the official DINOv2 release (torch.hub URL), a local
-file in either the official or the timm layout, or ``random`` (untrained, for offline runs).
-The position embedding is resampled to the configured resolution, as DINOv2 itself does.
+Every size of the official release, with and without registers, is one row of ``VARIANTS``
+and one registry entry ``dinov2_<variant>`` (patch tokens); ``dino_cls`` is the CLS token of
+any of them (``encoder.variant``, default ``vits14``). The architecture is timm's; weights come
+from the official DINOv2 release (torch.hub URL), a local file in either the official or the
+timm layout, or ``random`` (untrained, for offline runs). The position embedding is resampled to
+the configured resolution, as DINOv2 itself does; the resolution must be a multiple of 14.
 """
 from __future__ import annotations
 
 import logging
 
-import timm
 import torch
-from timm.models.vision_transformer import checkpoint_filter_fn
 
-from dinowm_rl.encoders.base import EncoderInfo, FrozenEncoder
-from dinowm_rl.encoders.registry import ENCODERS
-from dinowm_rl.encoders.weights import HUB, RANDOM, file_digest, load_hub_state_dict, load_state_dict_file
-from dinowm_rl.errors import CheckpointError, ConfigError
+from dinowm_rl.encoders.base import EncoderInfo, FrozenEncoder, check_resolution, freeze, normalisation
+from dinowm_rl.encoders.registry import ENCODERS, Bound
+from dinowm_rl.encoders.weights import HUB, build_and_load, fetch_weights
+from dinowm_rl.errors import ConfigError
 
 log = logging.getLogger(__name__)
 
-_VARIANTS = {
-    # name: (timm architecture, official checkpoint URL)
-    "dinov2_vits14": (
-        "vit_small_patch14_dinov2",
-        "https://dl.fbaipublicfiles.com/dinov2/dinov2_vits14/dinov2_vits14_pretrain.pth",
-    ),
-    "dinov2_vitb14": (
-        "vit_base_patch14_dinov2",
-        "https://dl.fbaipublicfiles.com/dinov2/dinov2_vitb14/dinov2_vitb14_pretrain.pth",
-    ),
+RELEASE = "https://dl.fbaipublicfiles.com/dinov2"
+VARIANTS = {
+    # variant: (timm architecture, official checkpoint under RELEASE); E = 384, 768, 1024, 1536
+    "vits14": ("vit_small_patch14_dinov2", "dinov2_vits14/dinov2_vits14_pretrain.pth"),
+    "vitb14": ("vit_base_patch14_dinov2", "dinov2_vitb14/dinov2_vitb14_pretrain.pth"),
+    "vitl14": ("vit_large_patch14_dinov2", "dinov2_vitl14/dinov2_vitl14_pretrain.pth"),
+    "vitg14": ("vit_giant_patch14_dinov2", "dinov2_vitg14/dinov2_vitg14_pretrain.pth"),
+    "vits14_reg": ("vit_small_patch14_reg4_dinov2", "dinov2_vits14/dinov2_vits14_reg4_pretrain.pth"),
+    "vitb14_reg": ("vit_base_patch14_reg4_dinov2", "dinov2_vitb14/dinov2_vitb14_reg4_pretrain.pth"),
+    "vitl14_reg": ("vit_large_patch14_reg4_dinov2", "dinov2_vitl14/dinov2_vitl14_reg4_pretrain.pth"),
+    "vitg14_reg": ("vit_giant_patch14_reg4_dinov2", "dinov2_vitg14/dinov2_vitg14_reg4_pretrain.pth"),
 }
 PATCH = 14
+REFERENCE_NORM = (0.5, 0.5, 0.5)  # pixels to [-1, 1], as the DINO-WM reference (not ImageNet statistics)
 
 
-class DinoV2PatchEncoder(FrozenEncoder):
-    """Frozen DINOv2 patch-token encoder.
+class DinoV2Encoder(FrozenEncoder):
+    """Frozen DINOv2: patch tokens ``(B, (R/14)^2, E)`` or the CLS token ``(B, 1, E)``, final norm applied.
 
     Examples:
-        >>> enc = DinoV2PatchEncoder.build("dinov2_vits14", resolution=56, weights="random", seed=0)
+        >>> from dinowm_rl.encoders import make_encoder
+        >>> enc = make_encoder("dinov2_vits14", resolution=56, weights="random", seed=0)
         >>> enc(torch.zeros(2, 64, 64, 3, dtype=torch.uint8)).shape
         torch.Size([2, 16, 384])
+        >>> cls = make_encoder("dino_cls", variant="vits14", resolution=56, weights="random")
+        >>> cls(torch.zeros(2, 64, 64, 3)).shape, cls.info.feature
+        (torch.Size([2, 1, 384]), 'cls')
     """
 
     def __init__(self, vit: torch.nn.Module, info: EncoderInfo):
         super().__init__(info)
-        self.vit = vit.eval().requires_grad_(False)
+        self.vit = freeze(vit)
 
     def features(self, x: torch.Tensor) -> torch.Tensor:
-        tokens = self.vit.forward_features(x)  # (B, prefix + P, E), final norm applied
-        return tokens[:, self.vit.num_prefix_tokens :]
-
-    @classmethod
-    def build(
-        cls,
-        variant: str = "dinov2_vits14",
-        resolution: int = 196,
-        weights: str = HUB,
-        seed: int = 0,
-        mean: tuple = (0.5, 0.5, 0.5),
-        std: tuple = (0.5, 0.5, 0.5),
-    ) -> "DinoV2PatchEncoder":
-        if variant not in _VARIANTS:
-            raise ConfigError(f"encoder.variant={variant!r} is unknown; choose one of {sorted(_VARIANTS)}.")
-        if not isinstance(resolution, int) or resolution < PATCH or resolution % PATCH:
-            raise ConfigError(
-                f"encoder.resolution={resolution!r} must be a positive multiple of {PATCH} "
-                f"(196 gives the paper's 14x14 patches)."
-            )
-        arch, url = _VARIANTS[variant]
-        torch.manual_seed(seed)  # `random` weights are reproducible from the config seed
-        vit = timm.create_model(arch, pretrained=False, img_size=resolution, num_classes=0)
-        if weights == RANDOM:
-            weights_id = f"random:seed={seed}"
-            log.warning(
-                "encoder %s uses UNTRAINED random weights (encoder.weights=random); "
-                "latents carry no pre-trained features and results are not comparable to the paper.",
-                variant,
-            )
-        else:
-            if weights == HUB:
-                state = load_hub_state_dict(url, variant)
-                weights_id = f"hub:{url}"
-            else:
-                state = load_state_dict_file(weights)
-                weights_id = f"file:{weights}@{file_digest(weights)}"
-            try:
-                state = checkpoint_filter_fn(state, vit)
-                missing, unexpected = vit.load_state_dict(state, strict=False)
-            except (RuntimeError, ValueError, KeyError) as err:  # tensor shapes of another architecture
-                first = str(err).strip().splitlines()
-                raise CheckpointError(
-                    f"weights {weights!r} do not fit {variant} ({first[-1].strip()[:200] if first else type(err).__name__}). "
-                    f"Pass the official {url.rsplit('/', 1)[-1]} or a state dict of timm's {arch}."
-                ) from None
-            if missing or unexpected:
-                raise CheckpointError(
-                    f"weights {weights!r} do not fit {variant}: missing keys {missing[:5]}, "
-                    f"unexpected keys {unexpected[:5]}. Pass the official {url.rsplit('/', 1)[-1]} "
-                    f"or a state dict of timm's {arch}."
-                )
-            log.info("encoder %s loaded weights %s", variant, weights_id)
-        grid = resolution // PATCH
-        info = EncoderInfo(
-            name=variant,
-            weights_id=weights_id,
-            resolution=resolution,
-            mean=tuple(float(m) for m in mean),
-            std=tuple(float(s) for s in std),
-            num_patches=grid * grid,
-            emb_dim=vit.embed_dim,
-        )
-        return cls(vit, info)
+        tokens = self.vit.forward_features(x)  # (B, 1 + registers + P, E): cls, registers, patches
+        if self.info.feature == "cls":
+            return tokens[:, :1]  # (B, 1, E), x_norm_clstoken
+        return tokens[:, self.vit.num_prefix_tokens :]  # (B, P, E), x_norm_patchtokens
 
 
-@ENCODERS.register("dinov2_vits14")
-def dinov2_vits14(resolution: int = 196, weights: str = HUB, seed: int = 0, mean: tuple = (0.5, 0.5, 0.5),
-                  std: tuple = (0.5, 0.5, 0.5)) -> DinoV2PatchEncoder:
-    """DINOv2 ViT-S/14 patch tokens (384-d), the paper's encoder."""
-    return DinoV2PatchEncoder.build("dinov2_vits14", resolution, weights, seed, mean, std)
+def dinov2(name: str, variant: str = "vits14", feature: str = "patch", resolution: int = 196, weights: str = HUB,
+           seed: int = 0, mean: tuple | None = None, std: tuple | None = None) -> DinoV2Encoder:
+    """DINOv2 ``variant`` (a row of ``VARIANTS``): ``feature`` ``patch`` or ``cls`` tokens."""
+    import timm
+    from timm.models.vision_transformer import checkpoint_filter_fn
+
+    if variant not in VARIANTS:
+        raise ConfigError(f"config key 'encoder.variant'={variant!r} is unknown for {name}; "
+                          f"choose one of {', '.join(VARIANTS)}.")
+    resolution = check_resolution(name, resolution, PATCH, "196 gives the paper's 14 x 14 patches")
+    mean, std = normalisation(mean, std, REFERENCE_NORM, REFERENCE_NORM)
+    arch, file = VARIANTS[variant]
+    url = f"{RELEASE}/{file}"
+    state, weights_id = fetch_weights(weights, name, url, seed)
+    # official layout -> timm's (registers, SwiGLU names), position embedding resampled by checkpoint_filter_fn
+    vit = build_and_load(lambda: timm.create_model(arch, pretrained=False, img_size=resolution, num_classes=0),
+                         state, seed, name, weights, f"the official {file.rsplit('/', 1)[-1]} or a state dict of "
+                         f"timm's {arch}", convert=checkpoint_filter_fn)
+    grid = resolution // PATCH
+    info = EncoderInfo(name=name, weights_id=weights_id, resolution=resolution, mean=mean, std=std,
+                       num_patches=1 if feature == "cls" else grid * grid, emb_dim=vit.embed_dim,
+                       feature=feature, arch=f"dinov2_{variant}")
+    return DinoV2Encoder(vit, info)
 
 
-@ENCODERS.register("dinov2_vitb14")
-def dinov2_vitb14(resolution: int = 196, weights: str = HUB, seed: int = 0, mean: tuple = (0.5, 0.5, 0.5),
-                  std: tuple = (0.5, 0.5, 0.5)) -> DinoV2PatchEncoder:
-    """DINOv2 ViT-B/14 patch tokens (768-d)."""
-    return DinoV2PatchEncoder.build("dinov2_vitb14", resolution, weights, seed, mean, std)
+for _variant in VARIANTS:  # dinov2_vits14, ..., dinov2_vitg14_reg: patch tokens
+    ENCODERS.add(f"dinov2_{_variant}", Bound(dinov2, name=f"dinov2_{_variant}", variant=_variant, feature="patch"))
+ENCODERS.add("dino_cls", Bound(dinov2, name="dino_cls", feature="cls"))  # encoder.variant picks the size

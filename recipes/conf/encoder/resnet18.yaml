@@ -1,0 +1,8 @@
+# ResNet-18 (the paper's Table 2): torchvision's ImageNet model, global average-pooled, one 512-d token.
+name: resnet18
+resolution: 224      # input pixels; any size works (the feature is pooled), 224 is ImageNet's
+weights: hub         # hub (torchvision's resnet18-f37072fd.pth) | /path/to/file.pth | random (untrained)
+mean: [0.485, 0.456, 0.406]  # ImageNet statistics, as the weights were trained
+std: [0.229, 0.224, 0.225]
+batch_size: 64       # frames per encoder forward when building the latent cache
+cache: true          # encode every frame once to disk (false: on the fly)
