@@ -1,10 +1,10 @@
 # @package _global_
 # WallRandom at the paper's sizes (appendix, dataset table): 10240 random trajectories x 50 steps over
-# the train layouts, H = 1, frameskip 5; planning as Wall's (CEM horizon 5, 300 samples, top 30,
-# 10 iterations); 50 start/goal pairs on held-out test layouts; a fixed budget of 100 env steps
-# (the authors' MPC runs until success; see wall_paper.yaml).
+# the train layouts, H = 1, frameskip 5; planning as Wall's (the authors' plan_wall.yaml: CEM horizon
+# 5, 300 samples, top 30, 10 iterations); 50 start/goal pairs on held-out test layouts, the fixed
+# 50-step budget (see wall_paper.yaml).
 data: {n_episodes: 10240, steps: 50}
 env: {frameskip: 5}
 model: {history: 1}
 planner: {horizon: 5, num_candidates: 300, top_k: 30, optim_steps: 10}
-eval: {n_episodes: 50, budget: 100}
+eval: {n_episodes: 50, budget: 50}
