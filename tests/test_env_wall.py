@@ -255,7 +255,7 @@ def test_end_to_end_wall_random_trains_on_train_layouts_and_plans_on_test_layout
     from dinowm_rl.data.dataset import TrajectoryDataset
     from dinowm_rl.evaluation.protocol import draw_eval_episodes
 
-    overrides = ("env=wall_random", "eval.video_episodes=0", "eval.budget=10")
+    overrides = ("env=wall_random", "eval.video_episodes=0", "eval.budget=10", "eval.random_baseline=false")
     results = load_recipe("dinowm").run(tiny_config(tmp_path, *overrides))
     assert results["env"] == "wall_random" and results["goal_source"] == "random" and results["n_episodes"] == 2
     assert 0.0 <= results["success_rate"] <= 1.0 and 0.0 <= results["oracle_success_rate"] <= 1.0

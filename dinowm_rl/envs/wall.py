@@ -176,8 +176,8 @@ class WallEnv(GoalEnv):
         door_half_height: half the door's opening, arena units.
         dot_std: std of the drawn Gaussian dot, arena units.
         door_seeking: share of explorer trajectories that steer for the door (:class:`WallExplorer`);
-            0 gives the paper's pure random walk, where ~6 % of 50-step trajectories change room
-            (~30 % with the default 0.25).
+            0 gives the paper's pure random walk, where ~5 % of 50-step trajectories change room
+            (~23 % with the default 0.25).
 
     Examples:
         >>> from tensordict import TensorDict
@@ -390,7 +390,7 @@ class WallExplorer:
     component instead, so the dot keeps wandering rather than pressing on a wall. With probability
     ``door_seeking`` the trajectory's heading is also pulled (by ``pull`` of the angle per step)
     toward a point before the door, then one past it, until the dot is in the other room: a free
-    walk of 50 steps changes room in only ~6 % of trajectories (the authors' code also has a
+    walk of 50 steps changes room in only ~5 % of trajectories (the authors' code also has a
     door-crossing generator, ``generate_cross_wall_state_and_actions``).
     A callable ``explorer(state (5,)) -> action (2,)``.
 

@@ -9,4 +9,4 @@ goal_source: random  # env.sample_episode: start and goal uniform in different r
 action_max: 1.0      # bound of each action coordinate; the dot moves 2 x action (the authors' scale)
 success_threshold: 4.5  # success when the xy distance to the goal is < 4.5 arena units (authors' eval_state)
 door_seeking: 0.25   # share of data trajectories steering for the door; 0 = the paper's pure random walk
-                     # (50-step trajectories changing room: ~6 % with 0, ~30 % with 0.25)
+                     # (50-step trajectories ending in the other room: ~5 % with 0, ~23 % with 0.25)
