@@ -49,14 +49,16 @@ def preflight(cfg: RunConfig) -> None:
     check_entry_options("env.eval_options", env_cls.__init__, cfg.env.eval_options, skip=("self", "render_size", "seed"))
     try:  # option values: the env's constructor checks them (cheap: no episode is run)
         train_env = make_env(cfg.env.name, render_size=cfg.env.render_size, **cfg.env_options)
-        eval_env = make_eval_env(cfg)
+        eval_env = make_eval_env(cfg) if cfg.env.eval_options else train_env
     except (ValueError, TypeError) as err:
         raise ConfigError(f"env={cfg.env.name}: {err}") from None
     for dim in ("action_dim", "proprio_dim"):  # the world model trained on one plans in the other
         if getattr(train_env, dim) != getattr(eval_env, dim):
             raise ConfigError(f"config key 'env.eval_options'={cfg.env.eval_options} changes the env's {dim} "
                               f"({getattr(train_env, dim)} -> {getattr(eval_env, dim)}); the world model needs it unchanged.")
-    train_env.close(), eval_env.close()
+    train_env.close()
+    if eval_env is not train_env:
+        eval_env.close()
     check_entry_options("encoder", encoder_factory(cfg.encoder.name), cfg.encoder_options, skip=ENCODER_COMMON)
     model_options(cfg)
     entry = PLANNERS.get(cfg.planner["name"])

@@ -57,6 +57,36 @@ def goal_verdict(success, **distances) -> dict:
     return {"success": np.asarray(success), **{k: np.asarray(v) for k, v in distances.items()}}
 
 
+def wrap_angle(angle):
+    """Map angles to [-pi, pi).
+
+    Examples:
+        >>> round(float(wrap_angle(2 * np.pi - 0.05)), 6)
+        -0.05
+    """
+    return (np.asarray(angle, dtype=np.float64) + np.pi) % (2 * np.pi) - np.pi
+
+
+class RandomActions:
+    """i.i.d. uniform actions in ``[-action_max, action_max]^action_dim``; a callable ``state -> action``
+    (the paper's "fully random" explorer; wrap it in :class:`StatePolicy`).
+
+    Examples:
+        >>> explore = RandomActions(np.random.default_rng(0), action_dim=2, action_max=1.0)
+        >>> a = explore(np.zeros(4, dtype=np.float32))
+        >>> a.shape, a.dtype, bool(np.all(np.abs(a) <= 1.0))
+        ((2,), dtype('float32'), True)
+    """
+
+    def __init__(self, rng: np.random.Generator, action_dim: int, action_max: float):
+        self.rng = rng
+        self.action_dim = int(action_dim)
+        self.action_max = float(action_max)
+
+    def __call__(self, state: np.ndarray) -> np.ndarray:
+        return self.rng.uniform(-self.action_max, self.action_max, size=self.action_dim).astype(np.float32)
+
+
 class StatePolicy(TensorDictModuleBase):
     """A TensorDict policy around a numpy ``act(state (s,)) -> action (a,)`` callable.
 

@@ -17,10 +17,9 @@ import contextlib
 import io
 import os
 
-# headless rendering; torchrl usually imported mujoco already, see _use_egl_if_asked
-os.environ.setdefault("MUJOCO_GL", "egl")
+from dinowm_rl.envs.mujoco_env import MujocoGoalEnv  # sets MUJOCO_GL=egl unless set
 
-import mujoco  # noqa: E402
+import mujoco  # noqa: E402  (after mujoco_env)
 import numpy as np  # noqa: E402
 
 with contextlib.redirect_stderr(io.StringIO()):  # gymnasium-robotics prints an Adroit notice at import
@@ -28,7 +27,7 @@ with contextlib.redirect_stderr(io.StringIO()):  # gymnasium-robotics prints an 
     from gymnasium_robotics.envs.maze.maps import U_MAZE  # noqa: E402
     from gymnasium_robotics.envs.maze.maze_v4 import Maze  # noqa: E402
 
-from dinowm_rl.envs.base import GoalEnv, StatePolicy, goal_verdict, to_numpy  # noqa: E402
+from dinowm_rl.envs.base import RandomActions, StatePolicy, goal_verdict, to_numpy  # noqa: E402
 
 #: gymnasium-robotics' point-mass model, the agent of every PointMaze_* env.
 POINT_XML = os.path.join(os.path.dirname(gymnasium_robotics.__file__), "envs", "assets", "point", "point.xml")
@@ -41,7 +40,7 @@ WALL = 1  # a wall cell in gymnasium-robotics maze maps
 HIDDEN_GROUP = 5
 
 
-class PointMazeEnv(GoalEnv):
+class PointMazeEnv(MujocoGoalEnv):
     """The U-maze point mass as a :class:`~dinowm_rl.envs.base.GoalEnv`.
 
     State (4,) and proprio (4,): ``[x, y, vx, vy]``, the ball's ``qpos`` and ``qvel`` (the authors'
@@ -108,43 +107,25 @@ class PointMazeEnv(GoalEnv):
 
         self.maze, xml_path = Maze.make_maze(POINT_XML, U_MAZE, MAZE_SIZE_SCALING, MAZE_HEIGHT)
         try:
-            self.model = mujoco.MjModel.from_xml_path(xml_path)
+            self._use_model(mujoco.MjModel.from_xml_path(xml_path))
         finally:
-            os.remove(xml_path)  # make_maze leaves its temporary file behind
-        self.model.opt.disableflags |= mujoco.mjtDisableBit.mjDSBL_WARMSTART  # no hidden solver state
+            os.remove(xml_path)  # the file make_maze just wrote for us (/tmp/ant_maze<time>.xml)
         goal_marker = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_SITE, "target")
         self.model.site_group[goal_marker] = HIDDEN_GROUP
         # render-only: the 80 x 80 floor is drawn as a grid of this spacing (0.25 in point.xml: 10^5
         # quads); one quad per checker square gives the same pixels in half the time
         ground = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_GEOM, "ground")
         self.model.geom_size[ground, 2] = 4.0
-        self.data = mujoco.MjData(self.model)
         self._free_cells = (np.array(self.maze.maze_map, dtype=object) != WALL).astype(bool)  # (rows, cols)
         self._camera = self._top_down_camera()
-        self._renderer: mujoco.Renderer | None = None  # made on the first render (fork-safe)
         self._finish_init(action_dim=2, proprio_dim=4, state_dim=4)
 
     # ----------------------------------------------------------------- state
-    def get_state(self) -> np.ndarray:
-        """``[x, y, vx, vy]``, float32 (4,)."""
-        return np.concatenate([self.data.qpos, self.data.qvel]).astype(np.float32)
-
-    def set_state(self, state) -> None:
-        """Put the ball at ``state`` = ``[x, y, vx, vy]`` (4,), with no memory of earlier steps."""
-        s = self._state_array(state).astype(np.float32).astype(np.float64)  # the observable precision
-        mujoco.mj_resetData(self.model, self.data)
-        self.data.qpos[:] = s[:2]
-        self.data.qvel[:] = s[2:]
-        mujoco.mj_forward(self.model, self.data)
-
     def _apply_action(self, action: np.ndarray) -> None:
         self.data.qvel[:] = np.clip(self.data.qvel, -MAX_SPEED, MAX_SPEED)
         self.data.ctrl[:] = action
         mujoco.mj_step(self.model, self.data, nstep=self.substeps)
-        # keep the float32 state that get_state shows, and bring the frame's kinematics up to date
-        self.data.qpos[:] = self.data.qpos.astype(np.float32)
-        self.data.qvel[:] = self.data.qvel.astype(np.float32)
-        mujoco.mj_forward(self.model, self.data)
+        self._keep_observed_precision()
 
     def _proprio(self, state: np.ndarray) -> np.ndarray:
         return state.copy()  # [x, y, vx, vy]
@@ -161,26 +142,6 @@ class PointMazeEnv(GoalEnv):
         # the wall tops (z = MAZE_HEIGHT) are the widest thing seen; leave 2 % of margin
         camera.distance = MAZE_HEIGHT + 1.02 * half_side / np.tan(half_fov)
         return camera
-
-    def render(self) -> np.ndarray:
-        """The top-down frame of the current state, uint8 (render_size, render_size, 3)."""
-        if self._renderer is None:
-            self._renderer = _make_renderer(self.model, self.render_size)
-        self._renderer.update_scene(self.data, camera=self._camera)
-        return self._renderer.render()
-
-    def close(self, *, raise_if_closed: bool = True) -> None:
-        """Free the GL context of the renderer (a new one is made if the env renders again)."""
-        if getattr(self, "_renderer", None) is not None:
-            self._renderer.close()
-            self._renderer = None
-        super().close(raise_if_closed=raise_if_closed)
-
-    def __del__(self):
-        if getattr(self, "_renderer", None) is not None:
-            self._renderer.close()
-            self._renderer = None
-        super().__del__()
 
     # ------------------------------------------------------------- the task
     def is_free(self, xy) -> bool:
@@ -231,50 +192,3 @@ class PointMazeEnv(GoalEnv):
         """Uniformly random motor commands, independent at every step (the paper's "fully random"
         trajectories)."""
         return StatePolicy(RandomActions(np.random.default_rng(seed), action_dim=2, action_max=self.action_max))
-
-
-class RandomActions:
-    """i.i.d. uniform actions in ``[-action_max, action_max]^action_dim``; a callable ``state -> action``.
-
-    Examples:
-        >>> explore = RandomActions(np.random.default_rng(0), action_dim=2, action_max=1.0)
-        >>> a = explore(np.zeros(4, dtype=np.float32))
-        >>> a.shape, a.dtype, bool(np.all(np.abs(a) <= 1.0))
-        ((2,), dtype('float32'), True)
-    """
-
-    def __init__(self, rng: np.random.Generator, action_dim: int, action_max: float):
-        self.rng = rng
-        self.action_dim = int(action_dim)
-        self.action_max = float(action_max)
-
-    def __call__(self, state: np.ndarray) -> np.ndarray:
-        return self.rng.uniform(-self.action_max, self.action_max, size=self.action_dim).astype(np.float32)
-
-
-def _make_renderer(model: mujoco.MjModel, size: int) -> mujoco.Renderer:
-    """An offscreen renderer of ``size`` x ``size`` px without shadows, reflections or skybox
-    (unseen from above, and on the software GL of CPU machines they cost several times the rest)."""
-    model.vis.global_.offwidth = max(int(model.vis.global_.offwidth), size)
-    model.vis.global_.offheight = max(int(model.vis.global_.offheight), size)
-    _use_egl_if_asked()
-    renderer = mujoco.Renderer(model, height=size, width=size)
-    for flag in (mujoco.mjtRndFlag.mjRND_SHADOW, mujoco.mjtRndFlag.mjRND_REFLECTION, mujoco.mjtRndFlag.mjRND_SKYBOX):
-        renderer.scene.flags[flag] = 0
-    return renderer
-
-
-def _use_egl_if_asked() -> None:
-    """Give ``mujoco.Renderer`` EGL contexts when ``MUJOCO_GL=egl`` but mujoco picked another backend.
-
-    mujoco reads ``MUJOCO_GL`` once, when first imported, and torchrl imports it before this module
-    can set the variable; without this, a headless process would get GLFW contexts, which need a
-    display.
-    """
-    from mujoco.rendering.classic import gl_context
-
-    if os.environ.get("MUJOCO_GL", "").lower() == "egl" and getattr(gl_context, "GLContext", None) is not None:
-        if gl_context.GLContext.__module__ != "mujoco.egl":
-            from mujoco.egl import GLContext
-
-            gl_context.GLContext = GLContext

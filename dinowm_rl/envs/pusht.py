@@ -21,7 +21,7 @@ import numpy as np
 import pymunk
 from PIL import Image, ImageDraw
 
-from dinowm_rl.envs.base import GoalEnv, StatePolicy, goal_verdict, to_numpy
+from dinowm_rl.envs.base import GoalEnv, StatePolicy, goal_verdict, to_numpy, wrap_angle
 
 #: Side of the simulation canvas, in pixels; every state coordinate is in these units.
 WORLD_SIZE = 512.0
@@ -56,16 +56,6 @@ PUSHER_MAX_FORCE = 1.0e5
 #: hitting a wall at speed still overlapped it by up to 3 px at the next frame; with these, by < 1.1 px.
 PUSHER_SUBSTEPS = 2
 CONTACT_CORRECTION = 0.5
-
-
-def wrap_angle(angle):
-    """Map angles to [-pi, pi).
-
-    Examples:
-        >>> round(float(wrap_angle(2 * np.pi - 0.05)), 6)
-        -0.05
-    """
-    return (np.asarray(angle, dtype=np.float64) + np.pi) % (2 * np.pi) - np.pi
 
 
 def _to_world(points: np.ndarray, x: float, y: float, angle: float) -> np.ndarray:

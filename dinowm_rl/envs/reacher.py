@@ -15,13 +15,12 @@ from __future__ import annotations
 import importlib.util
 import os
 
-# headless rendering; torchrl usually imported mujoco already, see _use_egl_if_asked
-os.environ.setdefault("MUJOCO_GL", "egl")
+from dinowm_rl.envs.mujoco_env import MujocoGoalEnv  # sets MUJOCO_GL=egl unless set
 
-import mujoco  # noqa: E402
+import mujoco  # noqa: E402  (after mujoco_env)
 import numpy as np  # noqa: E402
 
-from dinowm_rl.envs.base import GoalEnv, StatePolicy, goal_verdict, to_numpy  # noqa: E402
+from dinowm_rl.envs.base import RandomActions, StatePolicy, goal_verdict, to_numpy, wrap_angle  # noqa: E402
 
 #: The suite's model file; located without importing dm_control, which would set up its own GL.
 REACHER_XML = os.path.join(importlib.util.find_spec("dm_control.suite").submodule_search_locations[0], "reacher.xml")
@@ -36,17 +35,7 @@ ANGLE_THRESHOLD = EASY_SUCCESS_RADIUS / (UPPER_ARM + FOREARM + FOREARM)  # 1/6 r
 HIDDEN_GROUP = 5
 
 
-def wrap_angle(angle):
-    """Map angles to [-pi, pi).
-
-    Examples:
-        >>> round(float(wrap_angle(2 * np.pi - 0.05)), 6)
-        -0.05
-    """
-    return (np.asarray(angle, dtype=np.float64) + np.pi) % (2 * np.pi) - np.pi
-
-
-class ReacherEnv(GoalEnv):
+class ReacherEnv(MujocoGoalEnv):
     """DM Control's reacher arm as a :class:`~dinowm_rl.envs.base.GoalEnv` with whole-pose goals.
 
     State (4,): ``[shoulder, wrist, shoulder_velocity, wrist_velocity]`` (radians, rad/s), the
@@ -99,29 +88,15 @@ class ReacherEnv(GoalEnv):
             raise ValueError(f"env.success_threshold must be in (0, pi] radians, got {success_threshold!r}")
         super().__init__(render_size=render_size, seed=seed, action_max=action_max, **kwargs)
         self.success_threshold = float(success_threshold)
-        self.model = mujoco.MjModel.from_xml_path(REACHER_XML)
-        self.model.opt.disableflags |= mujoco.mjtDisableBit.mjDSBL_WARMSTART  # no hidden solver state
+        self._use_model(mujoco.MjModel.from_xml_path(REACHER_XML))
+        self._camera = "fixed"  # the suite's top-down view
         target = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_GEOM, "target")
         self.model.geom_group[target] = HIDDEN_GROUP  # the goal is an image: no target marker
         wrist = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_JOINT, "wrist")
         self.wrist_range = tuple(float(v) for v in self.model.jnt_range[wrist])  # (-160, 160) degrees
-        self.data = mujoco.MjData(self.model)
-        self._renderer: mujoco.Renderer | None = None  # made on the first render (fork-safe)
         self._finish_init(action_dim=2, proprio_dim=5, state_dim=4)
 
     # ----------------------------------------------------------------- state
-    def get_state(self) -> np.ndarray:
-        """``[shoulder, wrist, shoulder_velocity, wrist_velocity]``, float32 (4,)."""
-        return np.concatenate([self.data.qpos, self.data.qvel]).astype(np.float32)
-
-    def set_state(self, state) -> None:
-        """Put the arm in ``state`` (4,), with no memory of earlier steps."""
-        s = self._state_array(state).astype(np.float32).astype(np.float64)  # the observable precision
-        mujoco.mj_resetData(self.model, self.data)
-        self.data.qpos[:] = s[:2]
-        self.data.qvel[:] = s[2:]
-        mujoco.mj_forward(self.model, self.data)
-
     def _apply_action(self, action: np.ndarray) -> None:
         self.data.ctrl[:] = action
         mujoco.mj_step(self.model, self.data)
@@ -129,34 +104,11 @@ class ReacherEnv(GoalEnv):
         # frame's kinematics up to date
         if abs(self.data.qpos[0]) > np.pi:  # the same pose, one turn back
             self.data.qpos[0] = wrap_angle(self.data.qpos[0])
-        self.data.qpos[:] = self.data.qpos.astype(np.float32)
-        self.data.qvel[:] = self.data.qvel.astype(np.float32)
-        mujoco.mj_forward(self.model, self.data)
+        self._keep_observed_precision()
 
     def _proprio(self, state: np.ndarray) -> np.ndarray:
         shoulder, wrist, shoulder_velocity, wrist_velocity = state.astype(np.float64)
         return np.array([np.cos(shoulder), np.sin(shoulder), wrist, shoulder_velocity, wrist_velocity], dtype=np.float32)
-
-    # ---------------------------------------------------------------- frames
-    def render(self) -> np.ndarray:
-        """The suite's top-down ``fixed`` view, without the target, uint8 (render_size, render_size, 3)."""
-        if self._renderer is None:
-            self._renderer = _make_renderer(self.model, self.render_size)
-        self._renderer.update_scene(self.data, camera="fixed")
-        return self._renderer.render()
-
-    def close(self, *, raise_if_closed: bool = True) -> None:
-        """Free the GL context of the renderer (a new one is made if the env renders again)."""
-        if getattr(self, "_renderer", None) is not None:
-            self._renderer.close()
-            self._renderer = None
-        super().close(raise_if_closed=raise_if_closed)
-
-    def __del__(self):
-        if getattr(self, "_renderer", None) is not None:
-            self._renderer.close()
-            self._renderer = None
-        super().__del__()
 
     # ------------------------------------------------------------- the task
     def sample_state(self, rng: np.random.Generator) -> np.ndarray:
@@ -187,50 +139,3 @@ class ReacherEnv(GoalEnv):
     def make_explorer(self, seed: int) -> StatePolicy:
         """Uniformly random torque commands, independent at every step (the paper's random data)."""
         return StatePolicy(RandomActions(np.random.default_rng(seed), action_dim=2, action_max=self.action_max))
-
-
-class RandomActions:
-    """i.i.d. uniform actions in ``[-action_max, action_max]^action_dim``; a callable ``state -> action``.
-
-    Examples:
-        >>> explore = RandomActions(np.random.default_rng(0), action_dim=2, action_max=1.0)
-        >>> a = explore(np.zeros(4, dtype=np.float32))
-        >>> a.shape, a.dtype, bool(np.all(np.abs(a) <= 1.0))
-        ((2,), dtype('float32'), True)
-    """
-
-    def __init__(self, rng: np.random.Generator, action_dim: int, action_max: float):
-        self.rng = rng
-        self.action_dim = int(action_dim)
-        self.action_max = float(action_max)
-
-    def __call__(self, state: np.ndarray) -> np.ndarray:
-        return self.rng.uniform(-self.action_max, self.action_max, size=self.action_dim).astype(np.float32)
-
-
-def _make_renderer(model: mujoco.MjModel, size: int) -> mujoco.Renderer:
-    """An offscreen renderer of ``size`` x ``size`` px without shadows, reflections or skybox
-    (on the software GL of CPU machines they cost several times the rest of the frame)."""
-    model.vis.global_.offwidth = max(int(model.vis.global_.offwidth), size)
-    model.vis.global_.offheight = max(int(model.vis.global_.offheight), size)
-    _use_egl_if_asked()
-    renderer = mujoco.Renderer(model, height=size, width=size)
-    for flag in (mujoco.mjtRndFlag.mjRND_SHADOW, mujoco.mjtRndFlag.mjRND_REFLECTION, mujoco.mjtRndFlag.mjRND_SKYBOX):
-        renderer.scene.flags[flag] = 0
-    return renderer
-
-
-def _use_egl_if_asked() -> None:
-    """Give ``mujoco.Renderer`` EGL contexts when ``MUJOCO_GL=egl`` but mujoco picked another backend.
-
-    mujoco reads ``MUJOCO_GL`` once, when first imported, and torchrl imports it before this module
-    can set the variable; without this, a headless process would get GLFW contexts, which need a
-    display.
-    """
-    from mujoco.rendering.classic import gl_context
-
-    if os.environ.get("MUJOCO_GL", "").lower() == "egl" and getattr(gl_context, "GLContext", None) is not None:
-        if gl_context.GLContext.__module__ != "mujoco.egl":
-            from mujoco.egl import GLContext
-
-            gl_context.GLContext = GLContext
