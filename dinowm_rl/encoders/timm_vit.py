@@ -17,7 +17,7 @@ import torch
 from dinowm_rl.encoders.base import (IMAGENET_MEAN, IMAGENET_STD, EncoderInfo, FrozenEncoder, check_resolution,
                                      freeze, normalisation)
 from dinowm_rl.encoders.registry import ENCODERS, MODEL_SLOT
-from dinowm_rl.encoders.weights import HUB, RANDOM, announce_random, build_and_load, file_digest, load_state_dict_file
+from dinowm_rl.encoders.weights import HUB, build_and_load, fetch_weights
 from dinowm_rl.errors import ConfigError, UnknownNameError, WeightsUnavailableError
 
 log = logging.getLogger(__name__)
@@ -94,8 +94,7 @@ def timm_vit(name: str, model: str, resolution: int | None = None, weights: str 
             ) from None
         weights_id = f"hub:timm/{source}"
     else:
-        state = None if weights == RANDOM else load_state_dict_file(weights)
-        weights_id = announce_random(name, seed) if state is None else f"file:{weights}@{file_digest(weights)}"
+        state, weights_id = fetch_weights(weights, name, None, seed)  # a file, or None for random
         net = build_and_load(lambda: _create(name, model, resolution), state, seed, name, weights,
                              f"a state dict of timm's {model} (torch.save(model.state_dict()))",
                              convert=lambda s, n: _timm_layout(s, n, cfg.get("classifier", "head")))
