@@ -28,7 +28,7 @@ import numpy as np
 import pymunk
 
 from dinowm_rl.envs.base import StatePolicy, to_numpy
-from dinowm_rl.envs.granular import (TABLE_HALF, BodyArrays, DiscCanvas, StrokeExplorer, TabletopPushEnv,
+from dinowm_rl.envs.tabletop import (TABLE_HALF, BodyArrays, DiscCanvas, StrokeExplorer, TabletopPushEnv,
                                      add_pusher, drive_pusher, new_table_space, unit, COLOR_TABLE)
 
 COLOR_ROPE = (200, 55, 45)
