@@ -147,6 +147,10 @@ class EvalConfig(Checked):
     mode: str = field(default="mpc", metadata=one_of("mpc", "open_loop"))  # replan every actions_per_plan tokens,
     # or plan once and execute the whole plan (the paper's open-loop rows)
     oracle: bool = True  # also run CEM in the real simulator (simulator state: an upper bound, not the method)
+    # the planners' cost: final (goal distance at the horizon's end, the paper's) | horizon_sum (summed over
+    # every step of the horizon); the oracle uses the same
+    planning_cost: str = field(default="final", metadata=one_of("final", "horizon_sum"))
+    horizon_to_budget: bool = True  # MPC plans never look past the budget: horizon = min(planner.horizon, tokens left)
     checkpoint: str | None = None  # world model to plan with when `train` is not a stage
 
 

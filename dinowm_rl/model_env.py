@@ -10,9 +10,12 @@ State (all observation keys, so TorchRL planners carry and expand them)::
     goal_visual      (P, E)     the goal image's latent;  goal_proprio (p_e,) its proprio embedding
     goal_distance    (1,)       d(z_latest, goal) = MSE_visual + alpha * MSE_proprio
 
-Reward is the telescoping ``d(z_t, g) - d(z_{t+1}, g)``; over a horizon it sums to
-``d(z_0, g) - d(z_T, g)``, so maximising it (TorchRL planners maximise summed reward) ranks
-candidates by the final-step distance to the goal, which is the paper's planning cost.
+Reward (``planning_cost``, TorchRL planners maximise the summed reward):
+
+* ``final`` (default, the paper's cost): the telescoping ``d(z_t, g) - d(z_{t+1}, g)``, which sums
+  over a horizon to ``d(z_0, g) - d(z_T, g)``, so candidates rank by the final-step distance;
+* ``horizon_sum``: ``-d(z_{t+1}, g)``, so candidates rank by the distance summed over every step of
+  the horizon (arriving early is better than arriving at the horizon's end).
 
 The parts form a ``torchrl.modules.WorldModel``: ``encode`` is the :class:`Observer` (frozen
 encoder + normalisers), ``dynamics`` is :class:`LatentTransition`, the reward head is
@@ -159,18 +162,34 @@ def latent_goal_distance(visual, proprio, goal_visual, goal_proprio, alpha: floa
     return d
 
 
-class GoalDistanceReward(nn.Module):
-    """Telescoping reward ``d_prev - d_new`` and the new distance (a TensorDictModule body)."""
+PLANNING_COSTS = ("final", "horizon_sum")
 
-    def __init__(self, alpha: float):
+
+class GoalDistanceReward(nn.Module):
+    """The reward of a step and the new goal distance ``d_new`` (a TensorDictModule body): the
+    telescoping ``d_prev - d_new`` for ``cost="final"``, ``-d_new`` for ``cost="horizon_sum"``.
+
+    Examples:
+        >>> reward = GoalDistanceReward(alpha=0.0, cost="horizon_sum")
+        >>> r, d = reward(torch.ones(1, 2, 1, 1), torch.zeros(1, 2, 1), torch.tensor([[1]]), torch.zeros(1, 1, 1),
+        ...               torch.zeros(1, 1), torch.tensor([[5.0]]))
+        >>> r.item(), d.item()
+        (-1.0, 1.0)
+    """
+
+    def __init__(self, alpha: float, cost: str = "final"):
         super().__init__()
-        self.alpha = alpha
+        if cost not in PLANNING_COSTS:
+            raise ValueError(f"eval.planning_cost must be one of {PLANNING_COSTS}, got {cost!r}")
+        self.alpha, self.cost = alpha, cost
 
     def forward(self, visual, proprio, history_len, goal_visual, goal_proprio, previous_distance):
         idx = (history_len.long() - 1).squeeze(-1)  # (*B,)
         latest_visual = torch.take_along_dim(visual, idx[..., None, None, None], dim=-3).squeeze(-3)
         latest_proprio = torch.take_along_dim(proprio, idx[..., None, None], dim=-2).squeeze(-2)
         distance = latent_goal_distance(latest_visual, latest_proprio, goal_visual, goal_proprio, self.alpha)
+        if self.cost == "horizon_sum":
+            return -distance, distance
         return previous_distance - distance, distance
 
 
@@ -189,6 +208,8 @@ class DinoWMEnv(ModelBasedEnvBase):
             observations into model inputs; needed by :meth:`initial_state` and :meth:`observe`.
         max_batch: rows (episodes x candidates) per predictor call, 0 for no cap: larger batches
             run in chunks, with the same results, so memory stays bounded.
+        planning_cost: ``"final"`` (the final-step goal distance) or ``"horizon_sum"`` (the
+            distance summed over every step), see the module doc.
 
     Examples:
         >>> from dinowm_rl.models import WorldModelConfig, DinoWorldModel
@@ -212,6 +233,7 @@ class DinoWMEnv(ModelBasedEnvBase):
         device: torch.device | str = "cpu",
         observer: Observer | None = None,
         max_batch: int = 0,
+        planning_cost: str = "final",
     ):
         precision_context(precision, device)  # validates the name early
         transition = LatentTransition(world_model, precision, max_batch=max_batch)
@@ -220,7 +242,7 @@ class DinoWMEnv(ModelBasedEnvBase):
                                      in_keys=["pixels", "proprio"], out_keys=["frame", "proprio_normalized"]),
             dynamics=TensorDictModule(transition, in_keys=[*HISTORY_KEYS, "action"], out_keys=HISTORY_KEYS),
             reward_head=TensorDictModule(
-                GoalDistanceReward(alpha),
+                GoalDistanceReward(alpha, planning_cost),
                 in_keys=["visual_history", "proprio_history", "history_len", *GOAL_KEYS, "goal_distance"],
                 out_keys=["reward", "goal_distance"],
             ),

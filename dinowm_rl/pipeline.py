@@ -127,7 +127,8 @@ def oracle_config(cfg: RunConfig):
     from dinowm_rl.planners.oracle import OracleConfig
 
     sizes = {k: v for k, v in planner_options(cfg).items() if k in ("horizon", "num_candidates", "top_k", "optim_steps")}
-    return OracleConfig(**sizes, seed=cfg.eval.seed)
+    return OracleConfig(**sizes, seed=cfg.eval.seed, cost=cfg.eval.planning_cost,
+                        horizon_to_budget=cfg.eval.horizon_to_budget)
 
 
 def _check_creatable(folder: Path, key: str) -> None:
@@ -351,7 +352,7 @@ def make_model_env(payload: dict, model, encoder: FrozenEncoder | None, env, cfg
     low, high = normalized_action_bounds(env, fs, action_norm)  # env's action box, normalised
     precision = resolve_precision(cfg.eval.precision, device)
     return entry.model_env(model, observer, low, high, alpha=cfg.env.alpha, precision=precision, device=device,
-                           max_batch=cfg.eval.max_batch)
+                           max_batch=cfg.eval.max_batch, planning_cost=cfg.eval.planning_cost)
 
 
 def checkpoint_path(cfg: RunConfig) -> Path:

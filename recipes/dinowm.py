@@ -116,7 +116,7 @@ def evaluate(settings: RunConfig, encoder, device, out: Path, dataset=None) -> d
     log.info("planning with %s.%s in %s", type(planner).__module__, type(planner).__name__, type(model_env).__name__)
     horizon = pipeline.planner_config_of(settings).horizon
     actions_per_plan = ev.actions_per_plan if ev.mode == "mpc" else horizon  # open loop: the whole plan
-    mpc = MPCController(model_env, mode=ev.mode)
+    mpc = MPCController(model_env, mode=ev.mode, horizon_to_budget=ev.horizon_to_budget)
 
     # Fixed protocol (docs/evaluation.md): goals from eval.seed, a fixed budget, no early stop.
     if settings.env.goal_source != "replay":

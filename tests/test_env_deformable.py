@@ -14,7 +14,8 @@ pytest.importorskip("pymunk")
 from dinowm_rl.data.collection import collect_episode  # noqa: E402
 from dinowm_rl.envs import ENVS, make_env  # noqa: E402
 from dinowm_rl.envs.chamfer import chamfer_distance  # noqa: E402
-from dinowm_rl.envs.granular import (COLOR_PARTICLE, COLOR_PUSHER, TABLE_HALF, BodyArrays, GranularEnv,  # noqa: E402
+from dinowm_rl.envs.tabletop import COLOR_PUSHER  # noqa: E402
+from dinowm_rl.envs.granular import (COLOR_PARTICLE, TABLE_HALF, BodyArrays, GranularEnv,  # noqa: E402
                                      RandomCountGranularEnv)
 from dinowm_rl.envs.rope import RopeEnv, chain_centres  # noqa: E402
 from helpers import load_recipe, tiny_config  # noqa: E402

@@ -34,7 +34,7 @@ import numpy as np
 import pymunk
 
 from dinowm_rl.envs.base import StatePolicy, to_numpy
-from dinowm_rl.envs.tabletop import (COLOR_PUSHER, COLOR_TABLE, PILE_PITCH, SIM_DT, TABLE_HALF,  # noqa: F401 (COLOR_PUSHER: tests)
+from dinowm_rl.envs.tabletop import (COLOR_TABLE, PILE_PITCH, SIM_DT, TABLE_HALF,
                                      BodyArrays, DiscCanvas, StrokeExplorer, TabletopPushEnv, add_pusher,
                                      drive_pusher, new_table_space, scatter_points, unit)
 

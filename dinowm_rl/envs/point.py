@@ -7,7 +7,6 @@ and the frame is the dot drawn with numpy.
 from __future__ import annotations
 
 import numpy as np
-import torch  # noqa: F401  (the doctests use it)
 
 from dinowm_rl.envs.base import GoalEnv, StatePolicy, goal_verdict, to_numpy
 
@@ -33,6 +32,7 @@ class PointEnv(GoalEnv):
             drawn, so the dot shows at any ``render_size``).
 
     Examples:
+        >>> import torch
         >>> from tensordict import TensorDict
         >>> env = PointEnv(render_size=28, seed=0)
         >>> td = env.reset(TensorDict({"state": torch.tensor([0.5, -0.5])}, []))

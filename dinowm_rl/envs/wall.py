@@ -12,7 +12,6 @@ the authors' frames (white, black walls, a red dot hidden behind walls).
 from __future__ import annotations
 
 import numpy as np
-import torch  # noqa: F401  (the doctests use it)
 
 from dinowm_rl.envs.base import GoalEnv, StatePolicy, goal_verdict, to_numpy
 
@@ -180,6 +179,7 @@ class WallEnv(GoalEnv):
             (~23 % with the default 0.25).
 
     Examples:
+        >>> import torch
         >>> from tensordict import TensorDict
         >>> env = WallEnv(render_size=64, seed=0)
         >>> td = env.reset(TensorDict({"state": torch.tensor([26.0, 10.0, 32.5, 30.5, 4.5])}, []))

@@ -77,15 +77,19 @@ class MPCController:
     Args:
         model_env: the env the planner plans in, with ``initial_state`` / ``observe`` /
             ``to_env_actions`` (e.g. :class:`~dinowm_rl.model_env.DinoWMEnv` with its observer).
+        mode: ``"mpc"`` or ``"open_loop"`` (see :meth:`run`).
+        horizon_to_budget: plans never look past the budget: a planner with a
+            ``planning_horizon`` plans ``min(planning_horizon, tokens left)`` tokens. With a
+            final-step cost, a horizon longer than what is left aims the arrival past the budget's end.
 
     Examples:
         >>> # mpc = MPCController(model_env); record = mpc.run(real_envs, starts, goals, 10, planner)
     """
 
-    def __init__(self, model_env, mode: str = "mpc"):
+    def __init__(self, model_env, mode: str = "mpc", horizon_to_budget: bool = True):
         if mode not in MODES:
             raise ValueError(f"eval.mode must be one of {MODES}, got {mode!r}")
-        self.model_env, self.mode = model_env, mode
+        self.model_env, self.mode, self.horizon_to_budget = model_env, mode, horizon_to_budget
 
     @torch.no_grad()
     def run(self, envs, start_states: torch.Tensor, goal: TensorDictBase, budget_tokens: int, policy,
@@ -106,16 +110,25 @@ class MPCController:
         executed = 0
         if self.mode == "open_loop":
             budget_tokens = min(budget_tokens, actions_per_plan)  # one plan; the episode ends with it
-        while executed < budget_tokens:
-            plan = first_tokens(policy, state, actions_per_plan)  # (E, k, A), normalised
-            for token in plan[:, : budget_tokens - executed].unbind(1):
-                raw = self.model_env.to_env_actions(token)  # (E, f, a), clipped to the box
-                for a in raw.unbind(1):
-                    obs = envs.step(obs.set("action", a))["next"]
-                    if record:
-                        for i, f in enumerate(obs["pixels"]):
-                            frames[i].append(f.numpy())
-                state = self.model_env.observe(state, token, obs)
-                executed += 1
+        full_horizon = getattr(policy, "planning_horizon", None) if self.horizon_to_budget else None
+        try:
+            while executed < budget_tokens:
+                k = actions_per_plan
+                if full_horizon is not None:  # the last plans of the budget are shorter
+                    policy.planning_horizon = min(full_horizon, budget_tokens - executed)
+                    k = min(k, policy.planning_horizon)
+                plan = first_tokens(policy, state, k)  # (E, k, A), normalised
+                for token in plan[:, : budget_tokens - executed].unbind(1):
+                    raw = self.model_env.to_env_actions(token)  # (E, f, a), clipped to the box
+                    for a in raw.unbind(1):
+                        obs = envs.step(obs.set("action", a))["next"]
+                        if record:
+                            for i, f in enumerate(obs["pixels"]):
+                                frames[i].append(f.numpy())
+                    state = self.model_env.observe(state, token, obs)
+                    executed += 1
+        finally:
+            if full_horizon is not None:
+                policy.planning_horizon = full_horizon
         return EpisodeBatchRecord([s.numpy().astype(np.float64) for s in obs["state"]], frames,
                                   state["goal_distance"].squeeze(-1).tolist())

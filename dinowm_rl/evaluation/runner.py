@@ -34,7 +34,9 @@ def run_protocol(mpc: MPCController, make_envs, scorer, episodes: list[EvalEpiso
             batches[len(chunk)] = make_envs(len(chunk))
         envs = batches[len(chunk)]
         goal = TensorDict({"pixels": torch.as_tensor(np.stack([ep.goal_pixels for ep in chunk])),
-                           "proprio": torch.as_tensor(np.stack([ep.goal_proprio for ep in chunk]))},
+                           "proprio": torch.as_tensor(np.stack([ep.goal_proprio for ep in chunk])),
+                           # the goal's true state: only a simulator-state model env (the oracle) reads it
+                           "state": torch.as_tensor(np.stack([ep.goal_state for ep in chunk])).float()},
                           batch_size=[len(chunk)])
         starts = torch.as_tensor(np.stack([ep.start_state for ep in chunk]))
         rollout = mpc.run(envs, starts, goal, budget_tokens, policy, record=start < record,

@@ -65,11 +65,12 @@ class DinoWMEntry(ModelEntry):
         return [{"params": list(model.predictor.parameters()), "lr": train.lr_predictor},
                 {"params": embeddings, "lr": train.lr_embeddings}]
 
-    def model_env(self, model, observer, action_low, action_high, alpha, precision, device, max_batch=0):
+    def model_env(self, model, observer, action_low, action_high, alpha, precision, device, max_batch=0,
+                  planning_cost="final"):
         from dinowm_rl.model_env import DinoWMEnv
 
         return DinoWMEnv(model, action_low, action_high, alpha=alpha, precision=precision, device=device,
-                         observer=observer, max_batch=max_batch)
+                         observer=observer, max_batch=max_batch, planning_cost=planning_cost)
 
 
 DINOWM = DinoWMEntry()

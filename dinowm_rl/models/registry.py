@@ -64,7 +64,7 @@ class ModelEntry(abc.ABC):
 
     @abc.abstractmethod
     def model_env(self, model: nn.Module, observer, action_low: torch.Tensor, action_high: torch.Tensor,
-                  alpha: float, precision: str, device, max_batch: int = 0): ...
+                  alpha: float, precision: str, device, max_batch: int = 0, planning_cost: str = "final"): ...
 
 
 #: name -> :class:`ModelEntry` instance

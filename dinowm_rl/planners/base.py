@@ -116,7 +116,8 @@ class SequencePlanner(MPCPlannerBase):
         previous = self.last_plan
         if not self.warm_start or previous is None or previous.shape[: len(batch)] != batch:
             return plan
-        kept = max(self.planning_horizon - self.executed, 0)
+        # the horizon may have shrunk since (a budget's last plans): keep what fits
+        kept = max(min(self.planning_horizon, previous.shape[-2] - self.executed), 0)
         plan[..., :kept, :] = previous[..., self.executed : self.executed + kept, :]
         is_init = state.get("is_init", None)
         if is_init is not None:  # rows that start a new episode start cold
@@ -126,18 +127,34 @@ class SequencePlanner(MPCPlannerBase):
     def score(self, state: TensorDictBase, actions: torch.Tensor) -> torch.Tensor:
         """Summed reward ``(*B, N)`` of ``N`` candidate sequences ``actions`` ``(*B, N, T, A)``
         rolled out in the model env from ``state``; rewards after a candidate's ``done`` are ignored."""
-        batch, n = state.batch_size, actions.shape[len(state.batch_size)]
-        start = state.unsqueeze(-1).expand(*batch, n).clone()  # (*B, N): one copy per candidate
-        rollout = self.env.rollout(
-            max_steps=actions.shape[len(batch) + 1], policy=_Replay(actions, self.env.action_key), auto_reset=False,
-            tensordict=start, break_when_any_done=False,
-        )
-        time_dim = len(batch) + 1
-        if _mask_post_done_reward is not None:
-            rewards = _mask_post_done_reward(rollout, self.reward_key, _planning_done_keys(self.env), time_dim=time_dim)
-        else:  # pragma: no cover
-            rewards = rollout.get(self.reward_key)
-        return rewards.sum(dim=time_dim).reshape(*batch, n)
+        return rollout_returns(self.env, state, actions, self.reward_key)
+
+
+def rollout_returns(env, state: TensorDictBase, actions: torch.Tensor,
+                    reward_key: NestedKey = ("next", "reward")) -> torch.Tensor:
+    """Summed reward ``(*B, N)`` of candidate sequences ``actions`` ``(*B, N, T, A)`` rolled out
+    in ``env`` from ``state`` ``(*B,)`` (one copy per candidate), as a planner scores them;
+    rewards after a candidate's ``done`` are ignored, as in TorchRL's planners.
+
+    Examples:
+        >>> from dinowm_rl import DinoWMEnv, DinoWorldModel, WorldModelConfig
+        >>> cfg = WorldModelConfig(emb_dim=8, num_patches=4, history=2, depth=1, heads=2, dim_head=4, mlp_dim=16)
+        >>> env = DinoWMEnv(DinoWorldModel(cfg).eval(), -torch.ones(10), torch.ones(10))
+        >>> rollout_returns(env, env.reset().expand(2), torch.zeros(2, 5, 3, 10)).shape
+        torch.Size([2, 5])
+    """
+    batch, n = state.batch_size, actions.shape[len(state.batch_size)]
+    start = state.unsqueeze(-1).expand(*batch, n).clone()  # (*B, N): one copy per candidate
+    rollout = env.rollout(
+        max_steps=actions.shape[len(batch) + 1], policy=_Replay(actions, env.action_key), auto_reset=False,
+        tensordict=start, break_when_any_done=False,
+    )
+    time_dim = len(batch) + 1
+    if _mask_post_done_reward is not None:
+        rewards = _mask_post_done_reward(rollout, reward_key, _planning_done_keys(env), time_dim=time_dim)
+    else:  # pragma: no cover
+        rewards = rollout.get(reward_key)
+    return rewards.sum(dim=time_dim).reshape(*batch, n)
 
 
 class _Replay:

@@ -163,15 +163,17 @@ class ICEMPlanner(SequencePlanner):
     def _previous_elites(self, state: TensorDictBase) -> tuple[torch.Tensor, torch.Tensor] | None:
         """The last plan's elites shifted by the executed actions ``(*B, M, kept, A)``, and which rows use them."""
         batch = state.batch_size
-        elites, kept = self.elites, self.planning_horizon - self.executed
-        if (not self.warm_start or elites is None or kept <= 0 or self.last_plan is None
-                or elites.shape[: len(batch)] != batch):
+        elites = self.elites
+        if not self.warm_start or elites is None or self.last_plan is None or elites.shape[: len(batch)] != batch:
+            return None
+        kept = min(self.planning_horizon, elites.shape[-2] - self.executed)  # the horizon may have shrunk
+        if kept <= 0:
             return None
         use = torch.ones(batch, dtype=torch.bool, device=elites.device)
         is_init = state.get("is_init", None)
         if is_init is not None:  # rows that start a new episode start cold
             use = ~is_init.reshape(batch).to(elites.device)
-        return elites[..., self.executed :, :], use
+        return elites[..., self.executed : self.executed + kept, :], use
 
     def plan(self, state: TensorDictBase) -> torch.Tensor:
         batch = state.batch_size

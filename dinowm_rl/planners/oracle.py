@@ -9,8 +9,10 @@ the real dynamics with this search budget, never a result of the method; report 
 It plans in raw env actions, so it needs no action normaliser and no model: a candidate is a
 ``(horizon_tokens, frameskip, a)`` array of raw actions, rolled out on one of a small pool of
 env instances (``set_state`` to the start, then the env's control steps, nothing rendered) and
-scored by :func:`state_cost` on its final state. :func:`run_oracle_episode` runs it as MPC
-(replanning after every executed token) on a real env and returns the final state.
+scored by :func:`state_cost` on its final state (``cost="final"``) or summed over the state after
+every token (``cost="horizon_sum"``, as ``eval.planning_cost`` for the model's planners).
+:func:`run_oracle_episode` runs it as MPC (replanning after every executed token) on a real env
+and returns the final state.
 """
 from __future__ import annotations
 
@@ -21,7 +23,7 @@ from typing import Callable, Mapping
 
 import numpy as np
 
-from dinowm_rl.config import NON_NEGATIVE, POSITIVE, Checked, check_that
+from dinowm_rl.config import NON_NEGATIVE, POSITIVE, Checked, check_that, one_of
 from dinowm_rl.envs.base import GoalEnv, to_numpy
 from dinowm_rl.errors import ConfigError
 
@@ -85,6 +87,8 @@ class OracleConfig(Checked):
     scales: dict | None = None  # divisors of the env's *_dist distances; None: the env's success thresholds
     pool: int = field(default=1, metadata=POSITIVE)  # env instances rolling candidates out, one thread each when > 1
     seed: int | None = None  # CEM sampling seed; None draws from OS entropy
+    cost: str = field(default="final", metadata=one_of("final", "horizon_sum"))  # final state | every token's state
+    horizon_to_budget: bool = True  # plans never look past the budget: horizon = min(horizon, tokens left)
 
     def check(self) -> None:
         if not 2 <= self.top_k <= self.num_candidates:
@@ -134,34 +138,45 @@ class SimulatorCEM:
     # -- simulation --------------------------------------------------------------------------
     @staticmethod
     def _simulate(env: GoalEnv, start_state: np.ndarray, actions: np.ndarray) -> np.ndarray:
-        """Final states ``(n, state_dim)`` of raw action sequences ``(n, steps, a)`` from ``start_state``."""
-        finals = np.empty((len(actions), env.state_dim), dtype=np.float64)
+        """States ``(n, T, state_dim)`` after each token of raw action tokens ``(n, T, frameskip, a)``
+        from ``start_state``."""
+        states = np.empty((*actions.shape[:2], env.state_dim), dtype=np.float64)
         bound = env.action_max
         for i, sequence in enumerate(actions):
             env.set_state(start_state)
-            for a in sequence:  # what GoalEnv._step does, minus the observation (no rendering)
-                env._apply_action(np.clip(a, -bound, bound))
-            finals[i] = env.get_state()
-        return finals
+            for t, token in enumerate(sequence):
+                for a in token:  # what GoalEnv._step does, minus the observation (no rendering)
+                    env._apply_action(np.clip(a, -bound, bound))
+                states[i, t] = env.get_state()
+        return states
+
+    def rollout_states(self, start_state, actions: np.ndarray) -> np.ndarray:
+        """States ``(N, T, state_dim)`` after each token of candidates ``(N, T, frameskip, a)``
+        (a ``(N, steps, a)`` array counts as one token of ``steps`` actions)."""
+        actions = np.asarray(actions, dtype=np.float64)
+        tokens = actions if actions.ndim == 4 else actions[:, None]
+        start = to_numpy(start_state)
+        envs = self.envs
+        self.rollouts += len(tokens)
+        if len(envs) == 1:
+            return self._simulate(envs[0], start, tokens)
+        if self._executor is None:
+            self._executor = ThreadPoolExecutor(len(envs))
+        chunks = np.array_split(np.arange(len(tokens)), len(envs))
+        parts = self._executor.map(lambda ec: self._simulate(ec[0], start, tokens[ec[1]]), zip(envs, chunks))
+        return np.concatenate(list(parts), axis=0)
 
     def rollout_final_states(self, start_state, actions: np.ndarray) -> np.ndarray:
         """Final states ``(N, state_dim)`` of candidates ``(N, T, frameskip, a)`` (or ``(N, steps, a)``)."""
-        flat = np.asarray(actions, dtype=np.float64).reshape(len(actions), -1, actions.shape[-1])
-        start = to_numpy(start_state)
-        envs = self.envs
-        self.rollouts += len(flat)
-        if len(envs) == 1:
-            return self._simulate(envs[0], start, flat)
-        if self._executor is None:
-            self._executor = ThreadPoolExecutor(len(envs))
-        chunks = np.array_split(np.arange(len(flat)), len(envs))
-        parts = self._executor.map(lambda ec: self._simulate(ec[0], start, flat[ec[1]]), zip(envs, chunks))
-        return np.concatenate(list(parts), axis=0)
+        return self.rollout_states(start_state, actions)[:, -1]
 
     def costs(self, start_state, goal_state, actions: np.ndarray) -> np.ndarray:
-        """:func:`state_cost` ``(N,)`` of each candidate's final state."""
-        finals = self.rollout_final_states(start_state, actions)
-        return state_cost(self.envs[0], to_numpy(goal_state), finals, self.scales())
+        """``(N,)``: :func:`state_cost` of each candidate's final state (``cfg.cost="final"``), or
+        summed over its state after every token (``"horizon_sum"``)."""
+        states = self.rollout_states(start_state, actions)  # (N, T, state_dim)
+        if self.cfg.cost == "final":
+            states = states[:, -1:]
+        return state_cost(self.envs[0], to_numpy(goal_state), states, self.scales()).sum(axis=1)
 
     # -- planning ----------------------------------------------------------------------------
     def plan_raw(self, start_state, goal_state, horizon_tokens: int, frameskip: int,
@@ -206,8 +221,9 @@ def run_oracle_episode(make_env: Callable[[], GoalEnv], start_state, goal_state,
     ``make_env``, replan from the new true state, for ``budget_tokens`` tokens.
 
     Returns the final state ``(state_dim,)`` float64 (judge it with ``env.score(goal, final)``),
-    and with ``return_costs`` also the planned cost of each plan, a list. Plans never look
-    beyond the budget: the horizon shrinks to the tokens left.
+    and with ``return_costs`` also the planned cost of each plan, a list. With
+    ``cfg.horizon_to_budget`` plans never look beyond the budget: the horizon shrinks to the
+    tokens left.
 
     Examples:
         >>> from dinowm_rl.envs import make_env
@@ -225,7 +241,7 @@ def run_oracle_episode(make_env: Callable[[], GoalEnv], start_state, goal_state,
         goal = to_numpy(goal_state)
         plan, costs = None, []
         for executed in range(budget_tokens):
-            horizon = min(cfg.horizon, budget_tokens - executed)
+            horizon = min(cfg.horizon, budget_tokens - executed) if cfg.horizon_to_budget else cfg.horizon
             init = None
             if cfg.warm_start and plan is not None:  # the previous plan minus its executed token, zero-padded
                 init = np.zeros((horizon, frameskip, env.action_dim))

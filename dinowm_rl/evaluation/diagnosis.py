@@ -1,0 +1,89 @@
+"""Does the model's planning cost rank plans as the simulator would?
+
+A planner only needs the model to *order* candidate action sequences correctly: CEM keeps the
+``top_k`` best, MPPI weights them by rank-like softmax. :func:`cost_agreement` rolls the same
+candidates out in the learned model env and in a reference env (normally
+:class:`~dinowm_rl.simulator_env.SimulatorModelEnv`, the true simulator with the same tokens and
+the same ``planning_cost``) from the same episode starts, and reports, per episode and on average:
+
+* ``rank_correlation``: Spearman's rho between the two costs over the candidates (1: the same
+  order; 0: unrelated);
+* ``top_k_overlap``: the fraction of the model's ``top_k`` candidates that are also among the
+  simulator's ``top_k`` (what CEM's first refit actually uses);
+* ``regret``: the simulator cost of the model's best candidate minus the simulator's best cost.
+
+Candidates come from :func:`prior_candidates`: the distribution of a CEM's first iteration
+(N(0, std) in normalised token units, clipped to the action box), the plans a planner starts from.
+"""
+from __future__ import annotations
+
+import numpy as np
+import torch
+from scipy.stats import spearmanr
+from tensordict import TensorDictBase
+
+from dinowm_rl.planners.base import rollout_returns
+
+
+def prior_candidates(action_spec, batch: int, n: int, horizon: int, generator: torch.Generator,
+                     std: float = 1.0) -> torch.Tensor:
+    """``(batch, n, horizon, A)`` candidates: N(0, std) tokens clipped to ``action_spec``'s box.
+
+    Examples:
+        >>> from torchrl.data import Bounded
+        >>> box = Bounded(-torch.ones(2), torch.ones(2), (2,))
+        >>> prior_candidates(box, 3, 8, 4, torch.Generator().manual_seed(0)).abs().max() <= 1
+        tensor(True)
+    """
+    low, high = action_spec.space.low.cpu(), action_spec.space.high.cpu()
+    z = std * torch.randn((batch, n, horizon, low.numel()), generator=generator)
+    return torch.maximum(torch.minimum(z, high), low)
+
+
+def candidate_costs(env, state: TensorDictBase, actions: torch.Tensor) -> torch.Tensor:
+    """The planning cost ``(B, N)`` of candidates ``actions`` ``(B, N, T, A)`` in ``env`` from
+    ``state`` ``(B,)``: minus the summed reward (what every planner maximises), in float64."""
+    with torch.no_grad():
+        return -rollout_returns(env, state, actions.to(env.device)).double().cpu()
+
+
+def rank_correlation(a, b) -> float:
+    """Spearman's rho between two cost vectors (ties averaged); NaN when either is constant.
+
+    Examples:
+        >>> rank_correlation([1.0, 2.0, 3.0], [10.0, 20.0, 35.0]), rank_correlation([1, 2, 3], [3, 2, 1])
+        (1.0, -1.0)
+    """
+    a, b = np.asarray(a, dtype=np.float64), np.asarray(b, dtype=np.float64)
+    if np.ptp(a) == 0 or np.ptp(b) == 0:
+        return float("nan")
+    return float(spearmanr(a, b).statistic)
+
+
+def cost_agreement(model_env, model_state: TensorDictBase, reference_env, reference_state: TensorDictBase,
+                   actions: torch.Tensor, top_k: int = 10) -> dict:
+    """How well ``model_env``'s cost orders ``actions`` ``(B, N, T, A)`` compared with
+    ``reference_env``'s, from the same ``B`` episode starts (see the module doc).
+
+    Examples:
+        >>> from dinowm_rl.envs import make_env
+        >>> from dinowm_rl.simulator_env import SimulatorModelEnv
+        >>> sim = SimulatorModelEnv(lambda: make_env("point", render_size=8), frameskip=2)
+        >>> state = sim.make_state(torch.zeros(2, 2), torch.tensor([[0.2, 0.0], [0.0, -0.2]]))
+        >>> cands = prior_candidates(sim.action_spec, 2, 16, 2, torch.Generator().manual_seed(0), std=0.05)
+        >>> out = cost_agreement(sim, state, sim, state, cands, top_k=4)
+        >>> out["rank_correlation"], out["top_k_overlap"], out["regret"]
+        (1.0, 1.0, 0.0)
+    """
+    model = candidate_costs(model_env, model_state, actions).numpy()
+    true = candidate_costs(reference_env, reference_state, actions).numpy()
+    k = min(top_k, actions.shape[1])
+    rows = []
+    for m, t in zip(model, true):
+        top_m, top_t = np.argsort(m, kind="stable")[:k], np.argsort(t, kind="stable")[:k]
+        rows.append({"rank_correlation": rank_correlation(m, t),
+                     "top_k_overlap": len(set(top_m.tolist()) & set(top_t.tolist())) / k,
+                     "regret": float(t[top_m[0]] - t.min())})
+    summary = {key: float(np.nanmean([r[key] for r in rows])) for key in ("rank_correlation", "top_k_overlap", "regret")}
+    return {**summary, "top_k": k, "n_candidates": int(actions.shape[1]), "horizon": int(actions.shape[2]),
+            "episodes": rows}
