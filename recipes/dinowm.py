@@ -18,18 +18,15 @@ import time
 from pathlib import Path
 
 import hydra
-import torch
 from omegaconf import DictConfig
 
 from dinowm_rl import pipeline
 from dinowm_rl.config import RunConfig, resolve_device, validate_config
 from dinowm_rl.data.atomic import write_json_atomic
 from dinowm_rl.errors import DinoWMError
-from dinowm_rl.evaluation import plot_losses, run_protocol, write_episode_video
-from dinowm_rl.evaluation.protocol import draw_eval_episodes
+from dinowm_rl.evaluation import plot_losses, write_episode_video
+from dinowm_rl.evaluation.setup import prepare_evaluation
 from dinowm_rl.evaluation.runner import run_oracle_protocol, score_start_states
-from dinowm_rl.planners import make_planner
-from dinowm_rl.evaluation.closed_loop import MPCController, RandomActionPolicy
 from dinowm_rl.runtime import malloc_tuned, reexec_with_tuned_malloc, resolve_precision
 
 log = logging.getLogger("dinowm")
@@ -105,43 +102,17 @@ def evaluate(settings: RunConfig, encoder, device, out: Path, dataset=None) -> d
     """Planner, random baseline and oracle on the same episodes; writes planning.gif, returns results.
 
     ``dataset`` (replay goals) is opened here unless the caller already holds it."""
-    ckpt = pipeline.checkpoint_path(settings)
-    model, payload = pipeline.load_world_model(ckpt, device, encoder=encoder)
-    fs, ev = settings.env.frameskip, settings.eval
-    probe = pipeline.make_eval_env(settings)  # draws goals, scores episodes, gives the action box
-    # The model as a TorchRL env (DinoWMEnv for model=dinowm), holding the encoder and normalisers.
-    model_env = pipeline.make_model_env(payload, model, encoder, probe, settings, device)
-    # planner=cem builds torchrl.modules.CEMPlanner(model_env, ...), unmodified; other entries plug in alike.
-    planner = make_planner(settings.planner["name"], model_env, pipeline.planner_options(settings))
-    log.info("planning with %s.%s in %s", type(planner).__module__, type(planner).__name__, type(model_env).__name__)
-    horizon = pipeline.planner_config_of(settings).horizon
-    actions_per_plan = ev.actions_per_plan if ev.mode == "mpc" else horizon  # open loop: the whole plan
-    mpc = MPCController(model_env, mode=ev.mode, horizon_to_budget=ev.horizon_to_budget)
-
-    # Fixed protocol (docs/evaluation.md): goals from eval.seed, a fixed budget, no early stop.
-    if settings.env.goal_source != "replay":
-        dataset = None
-    elif dataset is None:
-        dataset = pipeline.open_dataset(settings)
-    val_episodes = pipeline.split(settings, settings.data.n_episodes).val_episodes
-    episodes = draw_eval_episodes(settings.env.goal_source, probe, ev.n_episodes, ev.seed, dataset=dataset,
-                                  val_episodes=val_episodes, goal_offset=settings.env.goal_offset)
-    budget_tokens = ev.budget // fs
-    common = dict(parallel=ev.parallel, seed=ev.seed, progress=settings.progress)
-    make_envs = lambda n: pipeline.make_eval_envs(settings, n)  # noqa: E731
-    planned = run_protocol(mpc, make_envs, probe, episodes, budget_tokens, planner,
-                           record=ev.video_episodes, desc=f"plan ({settings.planner['name']})",
-                           actions_per_plan=actions_per_plan, **common)
+    setup = prepare_evaluation(settings, encoder, device, dataset)
+    ev, probe, episodes, payload, dataset = settings.eval, setup.probe, setup.episodes, setup.payload, setup.dataset
+    planned = setup.run(setup.planner, f"plan ({settings.planner['name']})", record=ev.video_episodes)
     random = {"success_rate": float("nan"), "episodes": []}
     if ev.random_baseline:
-        box = model_env.action_spec.space
-        policy = RandomActionPolicy(box.low, box.high, torch.Generator().manual_seed(ev.seed))
-        random = run_protocol(mpc, make_envs, probe, episodes, budget_tokens, policy,
-                              desc="random actions", actions_per_plan=actions_per_plan, **common)
+        random = setup.run(setup.random_policy(), "random actions")
     oracle = {"success_rate": float("nan"), "episodes": []}
     if ev.oracle:  # the same episodes, budget and search sizes, planned in the real simulator
         oracle = run_oracle_protocol(lambda: pipeline.make_eval_env(settings), probe, episodes,
-                                     budget_tokens if ev.mode == "mpc" else min(budget_tokens, horizon), fs,
+                                     min(setup.budget_tokens, setup.horizon) if ev.mode == "open_loop"
+                                     else setup.budget_tokens, settings.env.frameskip,
                                      pipeline.oracle_config(settings), progress=settings.progress)
     if planned["frames"]:
         shown = planned["episodes"][: len(planned["frames"])]
@@ -179,7 +150,7 @@ def evaluate(settings: RunConfig, encoder, device, out: Path, dataset=None) -> d
         "episodes": planned["episodes"],
         "random_episodes": random["episodes"],
         "plan_seconds": planned["seconds"],
-        "checkpoint": str(ckpt),
+        "checkpoint": str(setup.checkpoint),
         "env": settings.env.name,
         "encoder": info.name,
         "encoder_weights": info.weights_id,

@@ -17,6 +17,7 @@ from torchrl.data import Bounded, Composite, Unbounded
 from torchrl.envs import ModelBasedEnvBase
 
 from dinowm_rl.config import POSITIVE, Checked
+from dinowm_rl.errors import ConfigError
 from dinowm_rl.models.registry import MODELS, ModelEntry
 
 
@@ -105,7 +106,10 @@ class MeanLatentEntry(ModelEntry):
         loss = F.mse_loss(z_next, z[:, 1:]) + F.mse_loss(p_next, p[:, 1:])
         return {"loss": loss}
 
-    def model_env(self, model, observer, action_low, action_high, alpha, precision, device, max_batch=0):
+    def model_env(self, model, observer, action_low, action_high, alpha, precision, device, max_batch=0,
+                  planning_cost="final"):
+        if planning_cost != "final":  # its reward telescopes: only the final-step cost
+            raise ConfigError(f"eval.planning_cost={planning_cost!r}: model=toy_mean_latent supports only 'final'")
         return MeanLatentEnv(model, observer, action_low, action_high, device)
 
 

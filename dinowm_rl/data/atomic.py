@@ -63,11 +63,17 @@ def _strict_json(value):
     return value
 
 
-def write_json_atomic(path: Path, payload: dict) -> None:
+def write_text_atomic(path: Path, text: str) -> None:
+    """Write ``text`` to a temporary sibling, then rename it onto ``path``: never half-written."""
     path = Path(path)
     tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    tmp.write_text(json.dumps(_strict_json(payload), indent=2, sort_keys=True, allow_nan=False))
+    tmp.write_text(text)
     publish(tmp, path)
+
+
+def write_json_atomic(path: Path, payload: dict) -> None:
+    """``payload`` as strict JSON (NaN becomes null), written atomically."""
+    write_text_atomic(path, json.dumps(_strict_json(payload), indent=2, sort_keys=True, allow_nan=False))
 
 
 # -- ownership ----------------------------------------------------------------------------------

@@ -20,7 +20,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 from scipy.stats import spearmanr
-from tensordict import TensorDictBase
+from tensordict import TensorDict, TensorDictBase
 
 from dinowm_rl.planners.base import rollout_returns
 
@@ -87,3 +87,39 @@ def cost_agreement(model_env, model_state: TensorDictBase, reference_env, refere
     summary = {key: float(np.nanmean([r[key] for r in rows])) for key in ("rank_correlation", "top_k_overlap", "regret")}
     return {**summary, "top_k": k, "n_candidates": int(actions.shape[1]), "horizon": int(actions.shape[2]),
             "episodes": rows}
+
+
+def agreement_at_starts(model_env, reference_env, make_envs, episodes, n_candidates: int, horizon: int,
+                        top_k: int, parallel: int, seed: int) -> dict:
+    """:func:`cost_agreement` at every episode's start, for each horizon ``1..horizon``.
+
+    The same :func:`prior_candidates` (``n_candidates`` per episode, drawn from ``seed``) are rolled
+    out in both envs; a horizon ``T`` uses their first ``T`` tokens, so the rows show how the
+    agreement decays as the model predicts further ahead. ``make_envs(n)`` builds ``n`` real envs
+    whose observations at the starts feed both envs' ``initial_state``.
+
+    Returns ``{"by_horizon": {T: summary}, "n_episodes", "n_candidates", "top_k", "episodes": rows}``
+    where each summary holds the mean ``rank_correlation``, ``top_k_overlap`` and ``regret``.
+    """
+    from dinowm_rl.evaluation.runner import episode_goals, episode_starts
+
+    generator = torch.Generator().manual_seed(seed)
+    by_horizon: dict[int, list[dict]] = {t: [] for t in range(1, horizon + 1)}
+    for start in range(0, len(episodes), parallel):
+        chunk = episodes[start : start + parallel]
+        envs = make_envs(len(chunk))
+        try:
+            obs = envs.reset(TensorDict({"state": episode_starts(chunk).float()}, batch_size=[len(chunk)]))
+        finally:
+            envs.close()
+        goal = episode_goals(chunk)
+        with torch.no_grad():
+            model_state, reference_state = model_env.initial_state(obs, goal), reference_env.initial_state(obs, goal)
+        candidates = prior_candidates(model_env.action_spec, len(chunk), n_candidates, horizon, generator)
+        for t in by_horizon:
+            out = cost_agreement(model_env, model_state, reference_env, reference_state, candidates[:, :, :t], top_k)
+            by_horizon[t] += [{"episode": ep.index, **row} for ep, row in zip(chunk, out["episodes"])]
+    keys = ("rank_correlation", "top_k_overlap", "regret")
+    summary = {t: {k: float(np.nanmean([r[k] for r in rows])) for k in keys} for t, rows in by_horizon.items()}
+    return {"by_horizon": summary, "n_episodes": len(episodes), "n_candidates": n_candidates,
+            "top_k": min(top_k, n_candidates), "episodes": by_horizon[horizon]}

@@ -33,12 +33,7 @@ def run_protocol(mpc: MPCController, make_envs, scorer, episodes: list[EvalEpiso
         if len(chunk) not in batches:
             batches[len(chunk)] = make_envs(len(chunk))
         envs = batches[len(chunk)]
-        goal = TensorDict({"pixels": torch.as_tensor(np.stack([ep.goal_pixels for ep in chunk])),
-                           "proprio": torch.as_tensor(np.stack([ep.goal_proprio for ep in chunk])),
-                           # the goal's true state: only a simulator-state model env (the oracle) reads it
-                           "state": torch.as_tensor(np.stack([ep.goal_state for ep in chunk])).float()},
-                          batch_size=[len(chunk)])
-        starts = torch.as_tensor(np.stack([ep.start_state for ep in chunk]))
+        goal, starts = episode_goals(chunk), episode_starts(chunk)
         rollout = mpc.run(envs, starts, goal, budget_tokens, policy, record=start < record,
                           actions_per_plan=actions_per_plan)
         for i, (ep, final) in enumerate(zip(chunk, rollout.final_states)):
@@ -54,6 +49,20 @@ def run_protocol(mpc: MPCController, make_envs, scorer, episodes: list[EvalEpiso
         envs.close()
     elapsed = time.time() - t0
     return {**summarize(scores), "episodes": scores, "frames": frames, "seconds": elapsed}
+
+
+def episode_goals(chunk: list[EvalEpisode]) -> TensorDict:
+    """The goals of a batch of episodes ``(E,)``: ``pixels``, ``proprio`` and the true ``state``
+    (which only a simulator-state model env, the oracle, reads)."""
+    return TensorDict({"pixels": torch.as_tensor(np.stack([ep.goal_pixels for ep in chunk])),
+                       "proprio": torch.as_tensor(np.stack([ep.goal_proprio for ep in chunk])),
+                       "state": torch.as_tensor(np.stack([ep.goal_state for ep in chunk])).float()},
+                      batch_size=[len(chunk)])
+
+
+def episode_starts(chunk: list[EvalEpisode]) -> torch.Tensor:
+    """The start states ``(E, state_dim)`` of a batch of episodes."""
+    return torch.as_tensor(np.stack([ep.start_state for ep in chunk]))
 
 
 def run_oracle_protocol(make_env, scorer, episodes: list[EvalEpisode], budget_tokens: int, frameskip: int,

@@ -1,0 +1,106 @@
+"""Everything one evaluation needs, built once from the config: the model env, the planner, the
+fixed episodes and the closed loop. The main recipe's ``evaluate`` stage and ``recipes/diagnose.py``
+both start from :func:`prepare_evaluation`, so they plan on the same episodes with the same planner.
+"""
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable
+
+import torch
+
+from dinowm_rl import pipeline
+from dinowm_rl.config import RunConfig
+from dinowm_rl.data import Normalizer
+from dinowm_rl.evaluation.closed_loop import MPCController, RandomActionPolicy
+from dinowm_rl.evaluation.protocol import EvalEpisode, draw_eval_episodes
+from dinowm_rl.evaluation.runner import run_protocol
+from dinowm_rl.planners import make_planner
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class EvalSetup:
+    """The pieces of one evaluation (see :func:`prepare_evaluation`)."""
+
+    settings: RunConfig
+    checkpoint: Path
+    model: object
+    payload: dict
+    probe: object  # one real env: draws goals, scores episodes, gives the action box
+    model_env: object  # the model as a TorchRL env (DinoWMEnv for model=dinowm)
+    planner: object
+    episodes: list[EvalEpisode]
+    dataset: object | None
+    budget_tokens: int
+    actions_per_plan: int
+    make_envs: Callable[[int], object]  # n -> a batch of n real envs
+
+    @property
+    def horizon(self) -> int:
+        return pipeline.planner_config_of(self.settings).horizon
+
+    def controller(self, model_env=None) -> MPCController:
+        """The closed loop of the configured ``eval.mode`` around ``model_env`` (default: the model's)."""
+        ev = self.settings.eval
+        return MPCController(model_env if model_env is not None else self.model_env, mode=ev.mode,
+                             horizon_to_budget=ev.horizon_to_budget)
+
+    def run(self, policy, desc: str, model_env=None, record: int = 0) -> dict:
+        """``policy`` (a planner in ``model_env``, or the random policy) on every episode."""
+        ev = self.settings.eval
+        return run_protocol(self.controller(model_env), self.make_envs, self.probe, self.episodes,
+                            self.budget_tokens, policy, parallel=ev.parallel, seed=ev.seed, record=record,
+                            desc=desc, actions_per_plan=self.actions_per_plan, progress=self.settings.progress)
+
+    def random_policy(self) -> RandomActionPolicy:
+        """Random tokens from the planner's prior, seeded by ``eval.seed``."""
+        box = self.model_env.action_spec.space
+        return RandomActionPolicy(box.low, box.high, torch.Generator().manual_seed(self.settings.eval.seed))
+
+    def action_normalizer(self) -> Normalizer:
+        return Normalizer.from_dict(self.payload["normalizers"]["action"])
+
+    def simulator_env(self):
+        """ORACLE (simulator state): the real simulator as a model env with the model's action
+        tokens and planning cost, so the configured planner can plan in it unchanged."""
+        from dinowm_rl.simulator_env import SimulatorModelEnv
+
+        s = self.settings
+        return SimulatorModelEnv(lambda: pipeline.make_eval_env(s), s.env.frameskip,
+                                 action_norm=self.action_normalizer(), planning_cost=s.eval.planning_cost)
+
+    def planner_in(self, model_env):
+        """A fresh planner of the configured name and options, planning in ``model_env``."""
+        return make_planner(self.settings.planner["name"], model_env, pipeline.planner_options(self.settings))
+
+
+def prepare_evaluation(settings: RunConfig, encoder, device, dataset=None) -> EvalSetup:
+    """Load the checkpoint, build the model env and planner, and draw the fixed episodes.
+
+    ``dataset`` (replay goals) is opened here unless the caller already holds it."""
+    ckpt = pipeline.checkpoint_path(settings)
+    model, payload = pipeline.load_world_model(ckpt, device, encoder=encoder)
+    ev = settings.eval
+    probe = pipeline.make_eval_env(settings)
+    model_env = pipeline.make_model_env(payload, model, encoder, probe, settings, device)
+    # planner=cem builds torchrl.modules.CEMPlanner(model_env, ...), unmodified; other entries plug in alike.
+    planner = make_planner(settings.planner["name"], model_env, pipeline.planner_options(settings))
+    log.info("planning with %s.%s in %s", type(planner).__module__, type(planner).__name__, type(model_env).__name__)
+    horizon = pipeline.planner_config_of(settings).horizon
+    # Fixed protocol (docs/evaluation.md): goals from eval.seed, a fixed budget, no early stop.
+    if settings.env.goal_source != "replay":
+        dataset = None
+    elif dataset is None:
+        dataset = pipeline.open_dataset(settings)
+    val_episodes = pipeline.split(settings, settings.data.n_episodes).val_episodes
+    episodes = draw_eval_episodes(settings.env.goal_source, probe, ev.n_episodes, ev.seed, dataset=dataset,
+                                  val_episodes=val_episodes, goal_offset=settings.env.goal_offset)
+    return EvalSetup(settings=settings, checkpoint=ckpt, model=model, payload=payload, probe=probe,
+                     model_env=model_env, planner=planner, episodes=episodes, dataset=dataset,
+                     budget_tokens=ev.budget // settings.env.frameskip,
+                     actions_per_plan=ev.actions_per_plan if ev.mode == "mpc" else horizon,  # open loop: the whole plan
+                     make_envs=lambda n: pipeline.make_eval_envs(settings, n))

@@ -1,0 +1,142 @@
+"""Where does the gap between the learned model and a perfect one come from? Same episodes, four rows.
+
+    python recipes/dinowm.py env=pusht          # train first (or point eval.checkpoint at a run)
+    python recipes/diagnose.py env=pusht        # same config: same checkpoint, episodes and planner
+    python recipes/diagnose.py env=pusht eval.seed=0 eval.n_episodes=50   # on the tuning episodes
+
+On the episodes of ``eval.seed`` it plans with the configured planner
+
+* in the learned model (the method's figure),
+* in the real simulator (:class:`~dinowm_rl.simulator_env.SimulatorModelEnv`: the *same* planner
+  class, options, action tokens, cost and sampling seeds; ORACLE, it reads simulator state),
+
+beside random actions and doing nothing, and measures how well the model's planning cost ranks
+the planner's first-iteration candidates compared with the simulator's (Spearman rank
+correlation, top-k overlap, regret) at each episode's start, for every horizon 1..H.
+
+Writes ``${out_dir}/diagnosis/diagnosis.json`` and ``diagnosis.md`` (a table). Needs a trained
+checkpoint: ``${out_dir}/checkpoints/last.pt`` or ``eval.checkpoint``. See docs/evaluation.md.
+"""
+from __future__ import annotations
+
+import logging
+import sys
+import time
+from pathlib import Path
+
+import hydra
+from omegaconf import DictConfig
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from dinowm import CONF, check_overrides  # noqa: E402  (the main recipe's config tree)
+
+from dinowm_rl import pipeline  # noqa: E402
+from dinowm_rl.config import resolve_device, validate_config  # noqa: E402
+from dinowm_rl.data.atomic import write_json_atomic, write_text_atomic  # noqa: E402
+from dinowm_rl.errors import CheckpointError, DinoWMError  # noqa: E402
+from dinowm_rl.evaluation.diagnosis import agreement_at_starts  # noqa: E402
+from dinowm_rl.evaluation.runner import score_start_states  # noqa: E402
+from dinowm_rl.evaluation.setup import prepare_evaluation  # noqa: E402
+from dinowm_rl.runtime import reexec_with_tuned_malloc  # noqa: E402
+
+log = logging.getLogger("diagnose")
+ROWS = ("model", "oracle_same_planner", "random", "do_nothing")
+
+
+def run(cfg: DictConfig) -> dict:
+    """Run the diagnosis; returns what ``diagnosis.json`` holds."""
+    t_start = time.time()
+    logging.getLogger("torchrl").setLevel(logging.WARNING)
+    settings = validate_config(cfg)
+    device = resolve_device(settings.device)
+    ckpt = pipeline.checkpoint_path(settings)
+    if not ckpt.is_file():
+        raise CheckpointError(f"{ckpt}: no trained world model to diagnose; train it first with "
+                              f"`python recipes/dinowm.py` and the same overrides, or set eval.checkpoint=PATH")
+    encoder = pipeline.build_encoder(settings, device)
+    setup = prepare_evaluation(settings, encoder, device)
+    name, timings, rows = settings.planner["name"], {}, {}
+
+    t = time.time()
+    rows["model"] = setup.run(setup.planner, f"plan ({name}) in the model")
+    timings["model_s"] = time.time() - t
+    t = time.time()
+    simulator = setup.simulator_env()
+    rows["oracle_same_planner"] = setup.run(setup.planner_in(simulator), f"plan ({name}) in the simulator", simulator)
+    rows["oracle_same_planner"]["uses_simulator_state"] = True
+    timings["oracle_same_planner_s"] = time.time() - t
+    t = time.time()
+    rows["random"] = setup.run(setup.random_policy(), "random actions")
+    timings["random_s"] = time.time() - t
+    rows["do_nothing"] = score_start_states(setup.episodes, setup.probe)
+
+    t = time.time()
+    options = pipeline.planner_options(settings)
+    agreement = agreement_at_starts(setup.model_env, simulator, setup.make_envs, setup.episodes,
+                                    n_candidates=int(options.get("num_candidates", 64)), horizon=setup.horizon,
+                                    top_k=int(options.get("top_k", 10)), parallel=settings.eval.parallel,
+                                    seed=settings.eval.seed)
+    timings["agreement_s"] = time.time() - t
+    simulator.close()
+
+    model_sr, oracle_sr = rows["model"]["success_rate"], rows["oracle_same_planner"]["success_rate"]
+    result = {
+        "env": settings.env.name, "preset": settings.preset.name, "planner": name,
+        "planner_options": dict(options), "planning_cost": settings.eval.planning_cost,
+        "horizon_to_budget": settings.eval.horizon_to_budget, "eval_seed": settings.eval.seed,
+        "n_episodes": len(setup.episodes), "budget_env_steps": settings.eval.budget,
+        "checkpoint": str(setup.checkpoint), "encoder_weights": encoder.info.weights_id,
+        "encoder_pretrained": encoder.info.pretrained,
+        "rows": {k: _summary(v) for k, v in rows.items()},
+        "model_to_oracle_ratio": model_sr / oracle_sr if oracle_sr > 0 else float("nan"),
+        "cost_agreement": agreement,
+        "episodes": {k: rows[k]["episodes"] for k in ("model", "oracle_same_planner", "random")},
+        "timings": timings, "wall_time_s": time.time() - t_start,
+    }
+    out = Path(settings.out_dir) / "diagnosis"
+    out.mkdir(parents=True, exist_ok=True)
+    write_json_atomic(out / "diagnosis.json", result)
+    write_text_atomic(out / "diagnosis.md", markdown(result))
+    log.info("success: model %.3f, same planner in the simulator %.3f (ratio %.2f), random %.3f, do nothing %.3f "
+             "over %d episodes; rank correlation at H=%d: %.3f; %s", model_sr, oracle_sr,
+             result["model_to_oracle_ratio"], rows["random"]["success_rate"], rows["do_nothing"]["success_rate"],
+             len(setup.episodes), setup.horizon, agreement["by_horizon"][setup.horizon]["rank_correlation"],
+             out / "diagnosis.md")
+    return result
+
+
+def _summary(row: dict) -> dict:
+    return {k: v for k, v in row.items() if k not in ("episodes", "frames")}
+
+
+def markdown(result: dict) -> str:
+    """The diagnosis as a short markdown report."""
+    lines = [f"# Diagnosis: {result['env']} ({result['preset']}), planner {result['planner']}, "
+             f"cost {result['planning_cost']}, eval.seed {result['eval_seed']}, {result['n_episodes']} episodes", "",
+             "| planning in | success | 95 % interval | mean distances |", "| --- | --- | --- | --- |"]
+    for key in ROWS:
+        r = result["rows"][key]
+        ci = r.get("success_rate_ci95") or [float("nan")] * 2
+        dists = ", ".join(f"{k[5:]} {v:.3g}" for k, v in r.items() if k.startswith("mean_"))
+        lines.append(f"| {key} | {r['success_rate']:.3f} | [{ci[0]:.2f}, {ci[1]:.2f}] | {dists} |")
+    lines += ["", f"model / oracle success ratio: {result['model_to_oracle_ratio']:.2f}", "",
+              "Agreement of the model's cost with the simulator's over the planner's first-iteration candidates:", "",
+              "| horizon | rank correlation | top-k overlap | regret |", "| --- | --- | --- | --- |"]
+    for t, s in result["cost_agreement"]["by_horizon"].items():
+        lines.append(f"| {t} | {s['rank_correlation']:.3f} | {s['top_k_overlap']:.3f} | {s['regret']:.3g} |")
+    return "\n".join(lines) + "\n"
+
+
+@hydra.main(config_path=CONF, config_name="config", version_base="1.3")
+def main(cfg: DictConfig) -> None:
+    try:
+        run(cfg)
+    except DinoWMError as err:
+        log.error("%s", err)
+        sys.exit(2)
+
+
+if __name__ == "__main__":
+    reexec_with_tuned_malloc()
+    check_overrides(sys.argv[1:])
+    main()

@@ -1,0 +1,122 @@
+"""The PushT-gap tools: horizons clipped to the budget, the horizon-summed cost, the simulator as
+a model env, the cost-agreement diagnostics and the diagnosis recipe."""
+import json
+import math
+
+import pytest
+import torch
+from tensordict import TensorDict
+from torchrl.envs import SerialEnv
+from torchrl.envs.utils import check_env_specs
+
+from dinowm_rl.envs import make_env
+from dinowm_rl.evaluation.closed_loop import MPCController
+from dinowm_rl.evaluation.diagnosis import cost_agreement, prior_candidates, rank_correlation
+from dinowm_rl.model_env import GoalDistanceReward
+from dinowm_rl.planners.base import SequencePlanner
+from dinowm_rl.planners.icem import ICEMPlanner
+from dinowm_rl.planners.oracle import OracleConfig, SimulatorCEM
+from dinowm_rl.simulator_env import SimulatorModelEnv
+from helpers import load_recipe, tiny_config
+
+
+def _point_sim(**kwargs):
+    return SimulatorModelEnv(lambda: make_env("point", render_size=8), frameskip=2, **kwargs)
+
+
+class _HorizonRecorder(SequencePlanner):
+    """A planner that records the horizon of every plan it is asked for and plans zeros."""
+
+    def __init__(self, env, horizon):
+        super().__init__(env, planning_horizon=horizon)
+        self.seen = []
+
+    def plan(self, state):
+        self.seen.append(self.planning_horizon)
+        return torch.zeros(*state.batch_size, self.planning_horizon, *self.action_spec.shape)
+
+
+@pytest.mark.parametrize("clip, expected", [(True, [4, 4, 3, 2, 1]), (False, [4] * 5)])
+def test_plans_never_look_past_the_budget_and_the_horizon_is_restored(clip, expected):
+    sim = _point_sim()
+    planner = _HorizonRecorder(sim, horizon=4)
+    envs = SerialEnv(2, lambda: make_env("point", render_size=8))
+    goal = TensorDict({"state": torch.tensor([[0.3, 0.0], [0.0, 0.3]])}, batch_size=[2])
+    MPCController(sim, horizon_to_budget=clip).run(envs, torch.zeros(2, 2), goal, 5, planner)
+    envs.close()
+    assert planner.seen == expected
+    assert planner.planning_horizon == 4
+
+
+def test_horizon_sum_rewards_every_step_and_final_telescopes():
+    visual = torch.tensor([[[[2.0]], [[1.0]]]])  # (B=1, H=2, P=1, E=1); the latest frame is index 1
+    args = (visual, torch.zeros(1, 2, 1), torch.tensor([[2]]), torch.zeros(1, 1, 1), torch.zeros(1, 1))
+    r_final, d = GoalDistanceReward(0.0, "final")(*args, torch.tensor([[4.0]]))
+    r_sum, d_sum = GoalDistanceReward(0.0, "horizon_sum")(*args, torch.tensor([[4.0]]))
+    assert d.item() == d_sum.item() == 1.0
+    assert r_final.item() == 3.0 and r_sum.item() == -1.0
+    with pytest.raises(ValueError, match="planning_cost"):
+        GoalDistanceReward(0.0, "mean")
+
+
+def test_simulator_model_env_specs_and_costs():
+    sim = _point_sim()
+    check_env_specs(sim)
+    state = sim.make_state(torch.zeros(1, 2), torch.tensor([[0.2, 0.0]]))
+    toward, away = torch.tensor([[[[1.0, 0.0, 1.0, 0.0]] * 2]]), torch.tensor([[[[-1.0, 0.0, -1.0, 0.0]] * 2]])
+    from dinowm_rl.evaluation.diagnosis import candidate_costs
+
+    costs = candidate_costs(sim, state, torch.cat([toward, away], dim=1))
+    assert costs[0, 0] < costs[0, 1]
+    summed = candidate_costs(_point_sim(planning_cost="horizon_sum"), state, torch.cat([toward, away], dim=1))
+    assert summed[0, 0] < summed[0, 1] and summed[0, 1] > 0  # summed distances are positive
+
+
+def test_rank_correlation_is_one_for_the_simulator_as_its_own_model():
+    sim, reference = _point_sim(), _point_sim()
+    state = sim.make_state(torch.zeros(3, 2), torch.tensor([[0.2, 0.0], [0.0, -0.2], [-0.1, 0.1]]))
+    cands = prior_candidates(sim.action_spec, 3, 24, 3, torch.Generator().manual_seed(1), std=0.05)
+    out = cost_agreement(sim, state, reference, state.clone(), cands, top_k=5)
+    assert out["rank_correlation"] == pytest.approx(1.0) and out["top_k_overlap"] == 1.0 and out["regret"] == 0.0
+    # a model whose cost is the reverse ranks every candidate the wrong way round
+    assert rank_correlation([1, 2, 3, 4], [4, 3, 2, 1]) == -1.0
+    assert math.isnan(rank_correlation([1, 1, 1], [1, 2, 3]))
+
+
+def test_icem_warm_start_survives_a_shrinking_horizon():
+    sim = _point_sim()
+    planner = ICEMPlanner(sim, planning_horizon=3, optim_steps=2, num_candidates=16, top_k=4)
+    state = sim.make_state(torch.zeros(1, 2), torch.tensor([[0.2, 0.0]]))
+    planner.plan_actions(state, 1)
+    for horizon in (2, 1):  # the budget's last plans
+        planner.planning_horizon = horizon
+        assert planner.plan_actions(state, 1).shape == (1, 1, 4)
+
+
+def test_oracle_horizon_sum_cost_sums_state_costs_over_tokens():
+    final = SimulatorCEM(lambda: make_env("point", render_size=8), OracleConfig(num_candidates=4, top_k=2))
+    summed = SimulatorCEM(lambda: make_env("point", render_size=8),
+                          OracleConfig(num_candidates=4, top_k=2, cost="horizon_sum"))
+    start, goal = torch.zeros(2).numpy(), torch.tensor([0.2, 0.0]).numpy()
+    actions = torch.tensor([[[[1.0, 0.0]], [[0.0, 0.0]]]]).double().numpy()  # (n=1, T=2, f=1, a)
+    states = final.rollout_states(start, actions)
+    assert states.shape[:2] == (1, 2)
+    assert summed.costs(start, goal, actions)[0] > final.costs(start, goal, actions)[0] > 0
+    final.close(), summed.close()
+
+
+def test_diagnose_recipe_end_to_end_on_tiny_sizes(tmp_path):
+    load_recipe("dinowm").run(tiny_config(tmp_path, "env=point", "stages=[generate,encode,train]"))
+    result = load_recipe("diagnose").run(tiny_config(tmp_path, "env=point"))
+    written = json.loads((tmp_path / "run" / "diagnosis" / "diagnosis.json").read_text())
+    assert set(written["rows"]) == {"model", "oracle_same_planner", "random", "do_nothing"}
+    assert written["n_episodes"] == 2 and set(written["cost_agreement"]["by_horizon"]) == {"1", "2"}
+    assert result["rows"]["oracle_same_planner"]["uses_simulator_state"] is True
+    assert "| oracle_same_planner |" in (tmp_path / "run" / "diagnosis" / "diagnosis.md").read_text()
+
+
+def test_diagnose_without_a_checkpoint_says_how_to_train(tmp_path):
+    from dinowm_rl.errors import CheckpointError
+
+    with pytest.raises(CheckpointError, match="train it first"):
+        load_recipe("diagnose").run(tiny_config(tmp_path, "env=point"))
