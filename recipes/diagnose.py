@@ -33,7 +33,7 @@ from dinowm import CONF, check_overrides  # noqa: E402  (the main recipe's confi
 from dinowm_rl import pipeline  # noqa: E402
 from dinowm_rl.config import resolve_device, validate_config  # noqa: E402
 from dinowm_rl.data.atomic import write_json_atomic, write_text_atomic  # noqa: E402
-from dinowm_rl.errors import CheckpointError, DinoWMError  # noqa: E402
+from dinowm_rl.errors import CheckpointError, ConfigError, DinoWMError  # noqa: E402
 from dinowm_rl.evaluation.diagnosis import agreement_at_starts  # noqa: E402
 from dinowm_rl.evaluation.runner import score_start_states  # noqa: E402
 from dinowm_rl.evaluation.setup import prepare_evaluation  # noqa: E402
@@ -58,6 +58,8 @@ def run(cfg: DictConfig) -> dict:
     name, timings, rows = settings.planner["name"], {}, {}
 
     t = time.time()
+    if setup.uses_simulator_state:
+        raise ConfigError(f"planner={name} already plans in the simulator; diagnose a planner that plans in the model")
     rows["model"] = setup.run(setup.planner, f"plan ({name}) in the model")
     timings["model_s"] = time.time() - t
     t = time.time()

@@ -104,7 +104,7 @@ def evaluate(settings: RunConfig, encoder, device, out: Path, dataset=None) -> d
     ``dataset`` (replay goals) is opened here unless the caller already holds it."""
     setup = prepare_evaluation(settings, encoder, device, dataset)
     ev, probe, episodes, payload, dataset = settings.eval, setup.probe, setup.episodes, setup.payload, setup.dataset
-    planned = setup.run(setup.planner, f"plan ({settings.planner['name']})", record=ev.video_episodes)
+    planned = setup.run_planner(record=ev.video_episodes)
     random = {"success_rate": float("nan"), "episodes": []}
     if ev.random_baseline:
         random = setup.run(setup.random_policy(), "random actions")
@@ -156,6 +156,8 @@ def evaluate(settings: RunConfig, encoder, device, out: Path, dataset=None) -> d
         "encoder_weights": info.weights_id,
         "encoder_pretrained": info.pretrained,
         "planner": settings.planner["name"],
+        # planner=oracle: success_rate itself is the simulator's (an upper bound, not the method)
+        "planner_uses_simulator_state": setup.uses_simulator_state,
         "seed": settings.seed,
         "preset": settings.preset.name,
         "preset_note": settings.preset.note,

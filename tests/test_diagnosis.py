@@ -120,3 +120,16 @@ def test_diagnose_without_a_checkpoint_says_how_to_train(tmp_path):
 
     with pytest.raises(CheckpointError, match="train it first"):
         load_recipe("diagnose").run(tiny_config(tmp_path, "env=point"))
+
+
+def test_planner_oracle_plans_in_the_simulator_and_says_so(tmp_path):
+    recipe = load_recipe("dinowm")
+    recipe.run(tiny_config(tmp_path, "env=point", "stages=[generate,encode,train]"))
+    model = recipe.run(tiny_config(tmp_path, "env=point", "stages=[evaluate]", "eval.oracle=false",
+                                   "eval.random_baseline=false", "eval.video_episodes=0"))
+    oracle = recipe.run(tiny_config(tmp_path, "env=point", "stages=[evaluate]", "planner=oracle", "eval.oracle=false",
+                                    "eval.random_baseline=false", "eval.video_episodes=0"))
+    assert oracle["planner"] == "oracle" and oracle["planner_uses_simulator_state"] is True
+    assert model["planner_uses_simulator_state"] is False
+    # the simulator's own cost brings the dot closer to its goal than the one-epoch model does
+    assert oracle["planner_summary"]["mean_pos_dist"] < model["planner_summary"]["mean_pos_dist"]

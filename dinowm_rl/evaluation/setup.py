@@ -18,6 +18,7 @@ from dinowm_rl.evaluation.closed_loop import MPCController, RandomActionPolicy
 from dinowm_rl.evaluation.protocol import EvalEpisode, draw_eval_episodes
 from dinowm_rl.evaluation.runner import run_protocol
 from dinowm_rl.planners import make_planner
+from dinowm_rl.planners.registry import PLANNERS
 
 log = logging.getLogger(__name__)
 
@@ -32,6 +33,7 @@ class EvalSetup:
     payload: dict
     probe: object  # one real env: draws goals, scores episodes, gives the action box
     model_env: object  # the model as a TorchRL env (DinoWMEnv for model=dinowm)
+    planning_env: object  # what the planner plans in: model_env, or the simulator for planner=oracle
     planner: object
     episodes: list[EvalEpisode]
     dataset: object | None
@@ -43,11 +45,20 @@ class EvalSetup:
     def horizon(self) -> int:
         return pipeline.planner_config_of(self.settings).horizon
 
+    @property
+    def uses_simulator_state(self) -> bool:
+        """Whether the configured planner plans in the simulator (``planner=oracle``)."""
+        return self.planning_env is not self.model_env
+
     def controller(self, model_env=None) -> MPCController:
         """The closed loop of the configured ``eval.mode`` around ``model_env`` (default: the model's)."""
         ev = self.settings.eval
         return MPCController(model_env if model_env is not None else self.model_env, mode=ev.mode,
                              horizon_to_budget=ev.horizon_to_budget)
+
+    def run_planner(self, record: int = 0) -> dict:
+        """The configured planner, in the env it plans in, on every episode."""
+        return self.run(self.planner, f"plan ({self.settings.planner['name']})", self.planning_env, record=record)
 
     def run(self, policy, desc: str, model_env=None, record: int = 0) -> dict:
         """``policy`` (a planner in ``model_env``, or the random policy) on every episode."""
@@ -61,21 +72,23 @@ class EvalSetup:
         box = self.model_env.action_spec.space
         return RandomActionPolicy(box.low, box.high, torch.Generator().manual_seed(self.settings.eval.seed))
 
-    def action_normalizer(self) -> Normalizer:
-        return Normalizer.from_dict(self.payload["normalizers"]["action"])
-
     def simulator_env(self):
-        """ORACLE (simulator state): the real simulator as a model env with the model's action
-        tokens and planning cost, so the configured planner can plan in it unchanged."""
-        from dinowm_rl.simulator_env import SimulatorModelEnv
-
-        s = self.settings
-        return SimulatorModelEnv(lambda: pipeline.make_eval_env(s), s.env.frameskip,
-                                 action_norm=self.action_normalizer(), planning_cost=s.eval.planning_cost)
+        """ORACLE (simulator state): a fresh :func:`simulator_env` for this checkpoint."""
+        return simulator_env(self.settings, self.payload)
 
     def planner_in(self, model_env):
         """A fresh planner of the configured name and options, planning in ``model_env``."""
         return make_planner(self.settings.planner["name"], model_env, pipeline.planner_options(self.settings))
+
+
+def simulator_env(settings: RunConfig, payload: dict):
+    """ORACLE (simulator state): the real simulator as a model env with the checkpoint's action
+    tokens (its action normaliser) and ``eval.planning_cost``, so any planner plans in it unchanged."""
+    from dinowm_rl.simulator_env import SimulatorModelEnv
+
+    return SimulatorModelEnv(lambda: pipeline.make_eval_env(settings), settings.env.frameskip,
+                             action_norm=Normalizer.from_dict(payload["normalizers"]["action"]),
+                             planning_cost=settings.eval.planning_cost)
 
 
 def prepare_evaluation(settings: RunConfig, encoder, device, dataset=None) -> EvalSetup:
@@ -88,8 +101,13 @@ def prepare_evaluation(settings: RunConfig, encoder, device, dataset=None) -> Ev
     probe = pipeline.make_eval_env(settings)
     model_env = pipeline.make_model_env(payload, model, encoder, probe, settings, device)
     # planner=cem builds torchrl.modules.CEMPlanner(model_env, ...), unmodified; other entries plug in alike.
-    planner = make_planner(settings.planner["name"], model_env, pipeline.planner_options(settings))
-    log.info("planning with %s.%s in %s", type(planner).__module__, type(planner).__name__, type(model_env).__name__)
+    name = settings.planner["name"]
+    planning_env = simulator_env(settings, payload) if PLANNERS.get(name).plans_in_simulator else model_env
+    planner = make_planner(name, planning_env, pipeline.planner_options(settings))
+    log.info("planning with %s.%s in %s", type(planner).__module__, type(planner).__name__, type(planning_env).__name__)
+    if planning_env is not model_env:
+        log.warning("planner=%s plans in the real simulator: its success rate uses simulator state (an ORACLE, "
+                    "an upper bound), never a result of the method", name)
     horizon = pipeline.planner_config_of(settings).horizon
     # Fixed protocol (docs/evaluation.md): goals from eval.seed, a fixed budget, no early stop.
     if settings.env.goal_source != "replay":
@@ -100,7 +118,7 @@ def prepare_evaluation(settings: RunConfig, encoder, device, dataset=None) -> Ev
     episodes = draw_eval_episodes(settings.env.goal_source, probe, ev.n_episodes, ev.seed, dataset=dataset,
                                   val_episodes=val_episodes, goal_offset=settings.env.goal_offset)
     return EvalSetup(settings=settings, checkpoint=ckpt, model=model, payload=payload, probe=probe,
-                     model_env=model_env, planner=planner, episodes=episodes, dataset=dataset,
+                     model_env=model_env, planning_env=planning_env, planner=planner, episodes=episodes, dataset=dataset,
                      budget_tokens=ev.budget // settings.env.frameskip,
                      actions_per_plan=ev.actions_per_plan if ev.mode == "mpc" else horizon,  # open loop: the whole plan
                      make_envs=lambda n: pipeline.make_eval_envs(settings, n))

@@ -61,6 +61,9 @@ class PlannerEntry:
     config: type  # the options dataclass: field names are the ``planner.*`` keys
     build: Callable[[Any, Any], MPCPlannerBase]  # (env, validated config) -> planner
     returns_plan: bool  # a SequencePlanner: whole plans (last_plan, plan_actions), warm starts
+    #: plans in the real simulator (:class:`~dinowm_rl.simulator_env.SimulatorModelEnv`) instead of
+    #: the learned model: an ORACLE that uses simulator state, never a result of the method
+    plans_in_simulator: bool = False
 
 
 def _torchrl_cem(env, c: CEMConfig) -> CEMPlanner:
@@ -76,6 +79,8 @@ def _plan_cem(env, c: PlanCEMConfig) -> PlanCEMPlanner:
 PLANNERS: Registry[PlannerEntry] = Registry("planner")
 PLANNERS.add("cem", PlannerEntry(CEMConfig, _torchrl_cem, returns_plan=False))
 PLANNERS.add("cem_plan", PlannerEntry(PlanCEMConfig, _plan_cem, returns_plan=True))
+# TorchRL's CEMPlanner with cem's options, planning in the real simulator (uses simulator state)
+PLANNERS.add("oracle", PlannerEntry(CEMConfig, _torchrl_cem, returns_plan=False, plans_in_simulator=True))
 # Each further planner is one file exposing a PlannerEntry named ENTRY, registered here lazily.
 PLANNERS.add_lazy("icem", "dinowm_rl.planners.icem:ENTRY")
 PLANNERS.add_lazy("mppi", "dinowm_rl.planners.mppi:ENTRY")
