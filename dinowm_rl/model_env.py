@@ -316,6 +316,17 @@ class DinoWMEnv(ModelBasedEnvBase):
         )
 
     # -- the closed loop's interface -------------------------------------------------------
+    def encode_observations(self, observations: TensorDictBase) -> tuple[torch.Tensor, torch.Tensor]:
+        """Raw ``pixels`` / ``proprio`` ``(B,)`` as the model's frame latents ``(B, P, E)`` and
+        normalised proprio ``(B, p)``, through the observer."""
+        return self._encode(observations)
+
+    @staticmethod
+    def latest_visual(state: TensorDictBase) -> torch.Tensor:
+        """The newest frame latent ``(*B, P, E)`` of a state's history (observed or predicted)."""
+        idx = (state["history_len"].long() - 1).squeeze(-1)
+        return torch.take_along_dim(state["visual_history"], idx[..., None, None, None], dim=-3).squeeze(-3)
+
     def _encode(self, observations: TensorDictBase) -> tuple[torch.Tensor, torch.Tensor]:
         if self.observer is None:
             raise RuntimeError("DinoWMEnv needs an `observer` (encoder + normalisers) to read real observations")

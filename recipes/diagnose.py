@@ -34,7 +34,7 @@ from dinowm_rl import pipeline  # noqa: E402
 from dinowm_rl.config import resolve_device, validate_config  # noqa: E402
 from dinowm_rl.data.atomic import write_json_atomic, write_text_atomic  # noqa: E402
 from dinowm_rl.errors import CheckpointError, ConfigError, DinoWMError  # noqa: E402
-from dinowm_rl.evaluation.diagnosis import agreement_at_starts  # noqa: E402
+from dinowm_rl.evaluation.diagnosis import agreement_at_starts, prediction_error_by_step  # noqa: E402
 from dinowm_rl.evaluation.runner import score_start_states  # noqa: E402
 from dinowm_rl.evaluation.setup import prepare_evaluation  # noqa: E402
 from dinowm_rl.runtime import reexec_with_tuned_malloc  # noqa: E402
@@ -79,6 +79,11 @@ def run(cfg: DictConfig) -> dict:
                                     top_k=int(options.get("top_k", 10)), parallel=settings.eval.parallel,
                                     seed=settings.eval.seed)
     timings["agreement_s"] = time.time() - t
+    t = time.time()
+    steps = min(setup.budget_tokens, 2 * setup.horizon)  # past the planning horizon too: does the error grow?
+    prediction = prediction_error_by_step(setup.model_env, setup.make_envs, setup.episodes, steps,
+                                          settings.eval.parallel, settings.eval.seed)
+    timings["prediction_error_s"] = time.time() - t
     simulator.close()
 
     model_sr, oracle_sr = rows["model"]["success_rate"], rows["oracle_same_planner"]["success_rate"]
@@ -92,6 +97,7 @@ def run(cfg: DictConfig) -> dict:
         "rows": {k: _summary(v) for k, v in rows.items()},
         "model_to_oracle_ratio": model_sr / oracle_sr if oracle_sr > 0 else float("nan"),
         "cost_agreement": agreement,
+        "prediction_error": prediction,
         "episodes": {k: rows[k]["episodes"] for k in ("model", "oracle_same_planner", "random")},
         "timings": timings, "wall_time_s": time.time() - t_start,
     }
@@ -126,6 +132,12 @@ def markdown(result: dict) -> str:
               "| horizon | rank correlation | top-k overlap | regret |", "| --- | --- | --- | --- |"]
     for t, s in result["cost_agreement"]["by_horizon"].items():
         lines.append(f"| {t} | {s['rank_correlation']:.3f} | {s['top_k_overlap']:.3f} | {s['regret']:.3g} |")
+    pred = result.get("prediction_error")
+    if pred:
+        lines += ["", "Open-loop latent prediction error from the episode starts (one random token sequence each):", "",
+                  "| steps ahead | latent MSE | MSE of 'nothing moves' | ratio |", "| --- | --- | --- | --- |"]
+        for row in zip(pred["steps_ahead"], pred["latent_mse"], pred["copy_start_mse"], pred["relative"]):
+            lines.append("| %d | %.4g | %.4g | %.3f |" % row)
     return "\n".join(lines) + "\n"
 
 

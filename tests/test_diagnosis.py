@@ -112,6 +112,9 @@ def test_diagnose_recipe_end_to_end_on_tiny_sizes(tmp_path):
     assert set(written["rows"]) == {"model", "oracle_same_planner", "random", "do_nothing"}
     assert written["n_episodes"] == 2 and set(written["cost_agreement"]["by_horizon"]) == {"1", "2"}
     assert result["rows"]["oracle_same_planner"]["uses_simulator_state"] is True
+    pred = written["prediction_error"]
+    assert pred["steps_ahead"][0] == 1 and len(pred["latent_mse"]) == len(pred["steps_ahead"]) >= 2
+    assert all(v >= 0 for v in pred["latent_mse"]) and pred["n_episodes"] == 2
     assert "| oracle_same_planner |" in (tmp_path / "run" / "diagnosis" / "diagnosis.md").read_text()
 
 
@@ -133,3 +136,13 @@ def test_planner_oracle_plans_in_the_simulator_and_says_so(tmp_path):
     assert model["planner_uses_simulator_state"] is False
     # the simulator's own cost brings the dot closer to its goal than the one-epoch model does
     assert oracle["planner_summary"]["mean_pos_dist"] < model["planner_summary"]["mean_pos_dist"]
+
+
+def test_latest_visual_is_the_newest_frame_of_a_partly_filled_history():
+    from dinowm_rl import DinoWMEnv, DinoWorldModel, WorldModelConfig
+
+    cfg = WorldModelConfig(emb_dim=8, num_patches=4, history=3, depth=1, heads=2, dim_head=4, mlp_dim=16)
+    env = DinoWMEnv(DinoWorldModel(cfg).eval(), -torch.ones(10), torch.ones(10))
+    visual = torch.randn(2, 2, 4, 8)  # two of three history slots filled
+    state = env.make_state(visual, torch.zeros(2, 2, 4), torch.zeros(2, 1, 10), torch.zeros(2, 4, 8), torch.zeros(2, 4))
+    assert torch.equal(DinoWMEnv.latest_visual(state), visual[:, 1])

@@ -123,3 +123,45 @@ def agreement_at_starts(model_env, reference_env, make_envs, episodes, n_candida
     summary = {t: {k: float(np.nanmean([r[k] for r in rows])) for k in keys} for t, rows in by_horizon.items()}
     return {"by_horizon": summary, "n_episodes": len(episodes), "n_candidates": n_candidates,
             "top_k": min(top_k, n_candidates), "episodes": by_horizon[horizon]}
+
+
+@torch.no_grad()
+def prediction_error_by_step(model_env, make_envs, episodes, steps: int, parallel: int, seed: int) -> dict | None:
+    """Open-loop latent prediction error against steps ahead, from every episode's start.
+
+    One random token sequence per episode (:func:`prior_candidates`, from ``seed``) is rolled out
+    in the model (``steps`` tokens, no observation after the start) and executed in real envs;
+    each real frame is encoded as the model would see it. Per step ahead it reports the mean
+    squared error of the predicted frame latent (``latent_mse``), the same error of "nothing
+    moves" (the start latent, ``copy_start_mse``), and their ratio (``relative``; below 1 the
+    model predicts motion better than not predicting it). ``None`` for a model env without
+    frame latents (``latest_visual`` / ``encode_observations``).
+    """
+    if not (hasattr(model_env, "latest_visual") and hasattr(model_env, "encode_observations")):
+        return None
+    from dinowm_rl.evaluation.runner import episode_goals, episode_starts
+
+    generator = torch.Generator().manual_seed(seed + 1)
+    err, copy, n = torch.zeros(steps, dtype=torch.float64), torch.zeros(steps, dtype=torch.float64), 0
+    for start in range(0, len(episodes), parallel):
+        chunk = episodes[start : start + parallel]
+        envs = make_envs(len(chunk))
+        try:
+            obs = envs.reset(TensorDict({"state": episode_starts(chunk).float()}, batch_size=[len(chunk)]))
+            state = model_env.initial_state(obs, episode_goals(chunk))
+            first, _ = model_env.encode_observations(obs)
+            tokens = prior_candidates(model_env.action_spec, len(chunk), 1, steps, generator)[:, 0]  # (B, T, A)
+            for t in range(steps):
+                state = model_env.step(state.set("action", tokens[:, t].to(model_env.device)))["next"]
+                for a in model_env.to_env_actions(tokens[:, t].to(model_env.device)).cpu().unbind(1):
+                    obs = envs.step(obs.set("action", a))["next"]
+                real, _ = model_env.encode_observations(obs)
+                predicted = model_env.latest_visual(state).float()
+                err[t] += ((predicted - real) ** 2).mean(dim=(-2, -1)).sum().double().cpu()
+                copy[t] += ((first - real) ** 2).mean(dim=(-2, -1)).sum().double().cpu()
+        finally:
+            envs.close()
+        n += len(chunk)
+    err, copy = err / n, copy / n
+    return {"steps_ahead": list(range(1, steps + 1)), "latent_mse": err.tolist(), "copy_start_mse": copy.tolist(),
+            "relative": (err / copy.clamp_min(1e-12)).tolist(), "n_episodes": n}
