@@ -198,6 +198,21 @@ class ModelConfig(Checked):
 
 
 @dataclass
+class DecoderConfig(Checked):
+    """``decoder.*``: an optional pixel decoder for looking at imagined frames (``decoder=none``:
+    off, training and planning cost what they cost without it)."""
+
+    _prefix = "decoder"
+    name: str = field(default="none", metadata=one_of("none", "transposed_conv"))
+    channels: int = field(default=64, metadata=POSITIVE)  # width of the first decoder stage
+    epochs: int = field(default=3, metadata=POSITIVE)  # passes over the training frames (its own loop)
+    batch_size: int = field(default=64, metadata=POSITIVE)
+    lr: float = field(default=3e-4, metadata=POSITIVE)  # Adam
+    trajectories: int = field(default=4, metadata=POSITIVE)  # validation trajectories in imagination.png
+    steps: int = field(default=5, metadata=POSITIVE)  # tokens imagined open loop per trajectory
+
+
+@dataclass
 class PresetConfig(Checked):
     _prefix = "preset"
     name: str = "custom"  # quick | paper; goes into results.json
@@ -220,6 +235,7 @@ class RunConfig(Checked):
     encoder: EncoderConfig = field(default_factory=EncoderConfig)
     model: ModelConfig = field(default_factory=ModelConfig)
     preset: PresetConfig = field(default_factory=PresetConfig)
+    decoder: DecoderConfig = field(default_factory=DecoderConfig)
     planner: dict = field(default_factory=dict)  # name + the planner entry's own options
     env_options: dict = field(default_factory=dict)  # the env entry's constructor options
     model_options: dict = field(default_factory=dict)  # the model entry's options (its `options` dataclass)
@@ -251,7 +267,8 @@ class RunConfig(Checked):
 
 
 # -- composition --------------------------------------------------------------------------------
-_SECTIONS = {"data": DataConfig, "train": TrainConfig, "eval": EvalConfig, "preset": PresetConfig}
+_SECTIONS = {"data": DataConfig, "train": TrainConfig, "eval": EvalConfig, "preset": PresetConfig,
+             "decoder": DecoderConfig}
 _GROUPS_WITH_OPTIONS = {"env": EnvConfig, "encoder": EncoderConfig, "model": ModelConfig}
 _IGNORED_ROOT_KEYS = {"hydra"}
 

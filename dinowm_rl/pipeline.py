@@ -37,7 +37,7 @@ ENCODER_COMMON = ("resolution", "weights", "seed", "mean", "std")  # EncoderConf
 #: what Hydra writes into ``out_dir`` before our code runs (not foreign files): its folder and the job's log
 HYDRA_FILES = ("hydra", "*.log")
 #: outputs of the evaluate stage; a run that may replace them first marks the old ones stale
-EVAL_OUTPUTS = ("results.json", "planning.gif")
+EVAL_OUTPUTS = ("results.json", "planning.gif", "imagination.png", "latent_error.png")
 TRAIN_OUTPUTS = ("losses.png",)
 
 
@@ -317,6 +317,51 @@ def train_world_model(cfg: RunConfig, dataset: TrajectoryDataset, latents, split
     trainer.fit(resume=cfg.train.resume)
     export_safetensors(trainer.dir, trainer.state())
     return trainer
+
+
+DECODER_FILE = "decoder.pt"
+
+
+def train_frame_decoder(cfg: RunConfig, dataset: TrajectoryDataset, latents, splits: Splits, device) -> dict:
+    """Train ``decoder=transposed_conv`` on the cached (detached) latents of the training
+    trajectories, after the predictor; saves ``${out_dir}/checkpoints/decoder.pt`` atomically and
+    returns its report (per-epoch loss, validation SSIM/PSNR of reconstructions)."""
+    from dinowm_rl.data.atomic import publish
+    from dinowm_rl.models.decoder import TransposedConvDecoder, train_decoder
+
+    d = cfg.decoder
+    if latents is None:
+        raise ConfigError(f"decoder={d.name} decodes frame latents; model={cfg.model.name} trains on pixels.")
+    decoder = TransposedConvDecoder(latents.shape[1], latents.shape[2], int(dataset.pixels.shape[1]), d.channels)
+
+    def rows(episodes):
+        return (dataset.episode_starts[episodes][:, None] + torch.arange(dataset.episode_len)).reshape(-1)
+
+    report = train_decoder(decoder, latents, dataset.pixels, rows(splits.train_episodes), rows(splits.val_episodes),
+                           d.epochs, d.batch_size, d.lr, seed=cfg.seed + 1, device=device, progress=cfg.progress)
+    folder = Path(cfg.out_dir) / "checkpoints"
+    folder.mkdir(parents=True, exist_ok=True)
+    tmp = folder / f".{DECODER_FILE}.tmp-{os.getpid()}"
+    torch.save({"config": dataclasses.asdict(d), "num_patches": latents.shape[1], "emb_dim": latents.shape[2],
+                "frame_size": int(dataset.pixels.shape[1]), "state_dict": decoder.state_dict(), "report": report}, tmp)
+    publish(tmp, folder / DECODER_FILE)
+    log.info("decoder: validation reconstruction SSIM %.3f, PSNR %.1f dB", report["val_reconstruction"]["ssim"],
+             report["val_reconstruction"]["psnr"])
+    return report
+
+
+def load_frame_decoder(path: Path, device="cpu"):
+    """The decoder saved by :func:`train_frame_decoder`, and its report."""
+    from dinowm_rl.models.decoder import TransposedConvDecoder
+
+    if not Path(path).is_file():
+        raise CheckpointError(f"{path}: no decoder checkpoint; train one with decoder=transposed_conv "
+                              f"(stages including train), or drop the decoder with decoder=none.")
+    payload = torch.load(path, map_location=device, weights_only=True)
+    decoder = TransposedConvDecoder(payload["num_patches"], payload["emb_dim"], payload["frame_size"],
+                                    payload["config"]["channels"])
+    decoder.load_state_dict(payload["state_dict"])
+    return decoder.to(device).eval(), payload["report"]
 
 
 def load_world_model(path: str | Path, device="cpu", encoder: FrozenEncoder | None = None):

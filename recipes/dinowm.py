@@ -74,6 +74,8 @@ def run(cfg: DictConfig) -> dict:
         splits = pipeline.split(settings, dataset.n_episodes)
         trainer = pipeline.train_world_model(settings, dataset, latents, splits, encoder, device)
         plot_losses(out / "losses.png", trainer.epoch_log, trainer.step_losses)
+        if settings.decoder.name != "none":  # its own loop on detached latents, after the predictor
+            pipeline.train_frame_decoder(settings, dataset, latents, splits, device)
         timings["train_s"] = time.time() - t
 
     if "evaluate" not in stages:
@@ -119,6 +121,7 @@ def evaluate(settings: RunConfig, encoder, device, out: Path, dataset=None) -> d
         write_episode_video(out / "planning.gif", planned["frames"], [episodes[s["episode"]].goal_pixels for s in shown],
                             [f"ep{s['episode']} {'SUCCESS' if s['success'] else 'fail'}" for s in shown])
 
+    imagination = imagine(settings, setup, encoder, device, out) if settings.decoder.name != "none" else None
     summary = lambda r: {k: v for k, v in r.items() if k not in ("episodes", "frames")}  # noqa: E731
     start = score_start_states(episodes, probe)  # the "do nothing" row
     data_spec = dataset.spec.to_dict() if dataset is not None else payload.get("dataset", {})
@@ -169,7 +172,29 @@ def evaluate(settings: RunConfig, encoder, device, out: Path, dataset=None) -> d
                   "dataset_episodes_moving_object": dataset.meta.get("episodes_moving_object") if dataset else None,
                   "eval_budget_env_steps": ev.budget, "goal_offset": settings.env.goal_offset},
         "final_val_loss": payload["epoch_log"][-1]["val_loss"] if payload.get("epoch_log") else None,
+        "imagination": imagination,  # decoder=transposed_conv: open-loop errors and image metrics
     }
+
+
+def imagine(settings: RunConfig, setup, encoder, device, out: Path) -> dict:
+    """Open-loop imagination of validation trajectories, decoded: imagination.png, latent_error.png."""
+    from dinowm_rl.data import Normalizer
+    from dinowm_rl.evaluation.imagination import openloop_imagination, plot_latent_error, write_imagination_grid
+
+    decoder, report = pipeline.load_frame_decoder(setup.checkpoint.parent / pipeline.DECODER_FILE, device)
+    dataset = setup.dataset if setup.dataset is not None else pipeline.open_dataset(settings)
+    latents = pipeline.open_latents(settings, dataset, encoder)
+    val = pipeline.split(settings, dataset.n_episodes).val_episodes[: settings.decoder.trajectories]
+    norms = setup.payload["normalizers"]
+    result = openloop_imagination(setup.model_env, latents, dataset, val, Normalizer.from_dict(norms["action"]),
+                                  Normalizer.from_dict(norms["proprio"]), settings.env.frameskip,
+                                  settings.decoder.steps, decoder=decoder)
+    write_imagination_grid(out / "imagination.png", result.pop("truth"), result.pop("decoded"))
+    plot_latent_error(out / "latent_error.png", result)
+    log.info("imagination: SSIM %.3f, PSNR %.1f dB over %d steps (decoder ceiling SSIM %.3f); %s",
+             result["image_metrics"]["ssim"], result["image_metrics"]["psnr"], len(result["steps_ahead"]),
+             result["image_metrics"]["decoder_ceiling"]["ssim"], out / "imagination.png")
+    return {**result, "decoder_training": report}
 
 
 CONF = str(Path(__file__).resolve().parent / "conf")  # absolute: dinowm_pusht.py imports this module

@@ -1,5 +1,5 @@
 # DINO-WM on a goal-reaching env: generate data -> encode -> train -> plan.
-# Groups: env, encoder, model, planner, preset (scale). `preset` comes last and overrides the others.
+# Groups: env, encoder, model, planner, decoder, preset (scale). `preset` comes last and overrides the others.
 # Every field is declared once, with its type and range, in dinowm_rl/config.py (RunConfig).
 defaults:
   - dinowm_schema        # the typed schema (dinowm_rl.config.RunSchema), registered in Hydra's ConfigStore
@@ -8,6 +8,7 @@ defaults:
   - encoder: dinov2_vits14
   - model: dinowm
   - planner: cem
+  - decoder: none
   - preset: quick
   - optional env_preset: ${env}_${preset}   # per-env sizes of a preset (env_preset/<env>_<preset>.yaml), if any
 
