@@ -184,9 +184,14 @@ class GoalDistanceReward(nn.Module):
         self.alpha, self.cost = alpha, cost
 
     def forward(self, visual, proprio, history_len, goal_visual, goal_proprio, previous_distance):
-        idx = (history_len.long() - 1).squeeze(-1)  # (*B,)
-        latest_visual = torch.take_along_dim(visual, idx[..., None, None, None], dim=-3).squeeze(-3)
-        latest_proprio = torch.take_along_dim(proprio, idx[..., None, None], dim=-2).squeeze(-2)
+        lengths = history_len.long()
+        if lengths.numel() and bool((lengths == lengths.reshape(-1)[0]).all()):  # one length (the usual): a view
+            i = int(lengths.reshape(-1)[0]) - 1
+            latest_visual, latest_proprio = visual[..., i, :, :], proprio[..., i, :]
+        else:
+            idx = (lengths - 1).squeeze(-1)  # (*B,)
+            latest_visual = torch.take_along_dim(visual, idx[..., None, None, None], dim=-3).squeeze(-3)
+            latest_proprio = torch.take_along_dim(proprio, idx[..., None, None], dim=-2).squeeze(-2)
         distance = latent_goal_distance(latest_visual, latest_proprio, goal_visual, goal_proprio, self.alpha)
         if self.cost == "horizon_sum":
             return -distance, distance

@@ -128,3 +128,15 @@ def test_shared_history_is_computed_once_and_changes_nothing(tiny_wm_config):
     assert calls == [2, 1]  # frames shared at steps 1 and 2, none once predictions fill the window
     torch.testing.assert_close(fast["visual_history"].reshape(-1, 3, p, e), slow["visual_history"], atol=1e-5, rtol=1e-5)
     torch.testing.assert_close(fast["goal_distance"].reshape(-1, 1), slow["goal_distance"], atol=1e-5, rtol=1e-5)
+
+
+def test_goal_distance_reads_each_rows_newest_frame_for_equal_and_mixed_history_lengths():
+    from dinowm_rl.model_env import GoalDistanceReward
+
+    visual = torch.arange(2 * 3, dtype=torch.float32).reshape(2, 3, 1, 1)  # row b, slot h -> 3b + h
+    proprio, goal_v, goal_p = torch.zeros(2, 3, 1), torch.zeros(2, 1, 1), torch.zeros(2, 1)
+    reward = GoalDistanceReward(alpha=0.0)
+    _, same = reward(visual, proprio, torch.tensor([[2], [2]]), goal_v, goal_p, torch.zeros(2, 1))
+    _, mixed = reward(visual, proprio, torch.tensor([[1], [3]]), goal_v, goal_p, torch.zeros(2, 1))
+    assert same.flatten().tolist() == [1.0, 16.0]  # slots 1 and 4, squared
+    assert mixed.flatten().tolist() == [0.0, 25.0]  # slots 0 and 5
