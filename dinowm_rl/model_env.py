@@ -63,7 +63,9 @@ class LatentTransition(nn.Module):
         self.max_batch = max_batch  # rows (episodes x candidates) per predictor call; 0: no cap. Bounds memory.
 
     def forward(self, visual, proprio, actions, history_len, action):
-        shared = self._shared_prefix(visual, proprio, actions, history_len) if self.share_prefix else 0
+        # sharing the history's frames across candidates is exact only under the causal mask
+        share = self.share_prefix and getattr(self.world_model.predictor, "causal", True)
+        shared = self._shared_prefix(visual, proprio, actions, history_len) if share else 0
         batch = history_len.shape[:-1]
         visual = visual.reshape(-1, *visual.shape[-3:])  # (N, H, P, E)
         proprio = proprio.reshape(-1, *proprio.shape[-2:])  # (N, H, p_e)

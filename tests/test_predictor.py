@@ -72,3 +72,30 @@ def test_shared_prefix_forward_equals_independent_forwards():
         full = torch.cat([prefix[:, None].expand(-1, 5, -1, -1, -1), suffix], 2).reshape(10, s + u, 4, 16)
         expected = net(full, last_frame_only=True)[:, 0].view(2, 5, 4, 16)
         torch.testing.assert_close(net.forward_shared_prefix(prefix, suffix), expected, atol=1e-5, rtol=1e-5)
+
+
+def test_causal_mask_off_lets_every_frame_see_the_whole_window_and_refuses_prefix_sharing():
+    import pytest
+
+    torch.manual_seed(0)
+    net = CausalFramePredictor(dim=16, num_patches=4, num_frames=3, depth=2, heads=2, dim_head=8, mlp_dim=32,
+                               causal=False).eval()
+    assert bool(net.mask.all())
+    x = torch.randn(2, 3, 4, 16)
+    y = x.clone()
+    y[:, 2] = torch.randn_like(y[:, 2])
+    assert (net(x)[:, 0] - net(y)[:, 0]).abs().max() > 1e-3  # frame 0 now sees frame 2
+    torch.testing.assert_close(net(x, last_frame_only=True)[:, 0], net(x)[:, -1])  # still exact
+    with pytest.raises(ValueError, match="causal mask"):
+        net.forward_shared_prefix(x[:, :1], x[:, None, 1:])
+
+
+def test_a_model_env_without_the_causal_mask_plans_without_prefix_sharing():
+    from dinowm_rl import DinoWMEnv, WorldModelConfig
+    from torchrl.modules import CEMPlanner
+
+    cfg = WorldModelConfig(emb_dim=8, num_patches=4, history=2, depth=1, heads=2, dim_head=4, mlp_dim=16,
+                           causal_mask=False)
+    env = DinoWMEnv(DinoWorldModel(cfg).eval(), -torch.ones(10), torch.ones(10))
+    action = CEMPlanner(env, planning_horizon=3, optim_steps=2, num_candidates=8, top_k=2)(env.reset().expand(2))
+    assert torch.isfinite(action["action"]).all()

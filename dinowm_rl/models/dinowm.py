@@ -23,6 +23,7 @@ class DinoWMOptions(Checked):
     dropout: float = field(default=0.1, metadata=check_that(lambda v: 0 <= v < 1, "in [0, 1)"))
     action_emb_dim: int = field(default=10, metadata=POSITIVE)  # action token embedding width
     proprio_emb_dim: int = field(default=10, metadata=POSITIVE)  # proprio embedding width
+    causal_mask: bool = True  # frame-level causal attention; false: the paper's "no mask" ablation (Table 7)
 
 
 class DinoWMEntry(ModelEntry):
@@ -48,6 +49,7 @@ class DinoWMEntry(ModelEntry):
             proprio_dim=dims.proprio_dim, action_emb_dim=options.action_emb_dim,
             proprio_emb_dim=options.proprio_emb_dim, depth=options.depth, heads=options.heads,
             dim_head=options.dim_head, mlp_dim=options.mlp_dim, dropout=options.dropout,
+            causal_mask=options.causal_mask,
         ))
 
     def config_of(self, model: DinoWorldModel) -> dict:

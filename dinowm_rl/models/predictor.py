@@ -81,9 +81,10 @@ class CausalFramePredictor(nn.Module):
     def __init__(
         self, dim: int, num_patches: int, num_frames: int, depth: int = 6, heads: int = 16,
         dim_head: int = 64, mlp_dim: int = 2048, dropout: float = 0.1, emb_dropout: float = 0.0,
+        causal: bool = True,
     ):
         super().__init__()
-        self.num_patches, self.num_frames = num_patches, num_frames
+        self.num_patches, self.num_frames, self.causal = num_patches, num_frames, causal
         self.pos_embedding = nn.Parameter(torch.randn(1, num_frames * num_patches, dim))
         self.emb_dropout = nn.Dropout(emb_dropout)
         self.layers = nn.ModuleList(
@@ -91,7 +92,9 @@ class CausalFramePredictor(nn.Module):
             for _ in range(depth)
         )
         self.norm = nn.LayerNorm(dim)
-        self.register_buffer("mask", frame_causal_mask(num_frames, num_patches), persistent=False)
+        # causal=False (the paper's mask ablation): every token attends to every token of the window
+        mask = frame_causal_mask(num_frames, num_patches)
+        self.register_buffer("mask", mask if causal else torch.ones_like(mask), persistent=False)
 
     def forward(self, tokens: torch.Tensor, last_frame_only: bool = False) -> torch.Tensor:
         """``tokens`` ``(B, T, P, D)`` with ``T <= num_frames`` -> predictions ``(B, T, P, D)``.
@@ -126,6 +129,9 @@ class CausalFramePredictor(nn.Module):
         last_frame_only=True)`` for each continuation (the causal mask makes the prefix's hidden
         states independent of what follows). Returns ``(B, N, P, D)``.
         """
+        if not self.causal:
+            raise ValueError("forward_shared_prefix needs the causal mask: without it the shared frames' "
+                             "hidden states depend on the frames that follow")
         b, s, p, d = prefix.shape
         n, u = suffix.shape[1], suffix.shape[2]
         if s + u > self.num_frames or p != self.num_patches:

@@ -31,6 +31,7 @@ class WorldModelConfig:
     mlp_dim: int = 2048
     dropout: float = 0.1
     emb_dropout: float = 0.0
+    causal_mask: bool = True  # frame-level causal attention (False: the paper's "no mask" ablation)
 
     @property
     def token_dim(self) -> int:
@@ -74,6 +75,7 @@ class DinoWorldModel(nn.Module):
             dim=config.token_dim, num_patches=config.num_patches, num_frames=config.history,
             depth=config.depth, heads=config.heads, dim_head=config.dim_head,
             mlp_dim=config.mlp_dim, dropout=config.dropout, emb_dropout=config.emb_dropout,
+            causal=config.causal_mask,
         )
 
     def embed_proprio(self, proprio: torch.Tensor) -> torch.Tensor:
@@ -115,7 +117,8 @@ class DinoWorldModel(nn.Module):
 
     def predict_next_shared(self, visual, proprio_emb, action, shared: int) -> tuple[torch.Tensor, torch.Tensor]:
         """:meth:`predict_next` for ``(B, N, T, ...)`` histories whose first ``shared`` frames
-        are the same for all ``N``: those frames are computed once. Returns ``(B, N, P, E), (B, N, 10)``."""
+        are the same for all ``N``: those frames are computed once. Returns ``(B, N, P, E), (B, N, 10)``.
+        Needs the causal mask (without it the shared frames' states depend on what follows)."""
         b, n, t = visual.shape[:3]
         prefix = self.tokens(visual[:, 0, :shared], proprio_emb[:, 0, :shared], action[:, 0, :shared])
         suffix = self.tokens(*(x[:, :, shared:].flatten(0, 1) for x in (visual, proprio_emb, action)))

@@ -8,3 +8,4 @@ mlp_dim: 2048      # feed-forward hidden width
 dropout: 0.1
 action_emb_dim: 10   # action token embedding width
 proprio_emb_dim: 10  # proprio embedding width
+causal_mask: true    # frame-level causal attention; false: the "no mask" ablation (earlier frames see later ones)
