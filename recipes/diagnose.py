@@ -114,7 +114,7 @@ def run(cfg: DictConfig) -> dict:
 
 
 def _summary(row: dict) -> dict:
-    return {k: v for k, v in row.items() if k not in ("episodes", "frames")}
+    return {k: v for k, v in row.items() if k not in ("episodes", "frames", "imagined")}
 
 
 def markdown(result: dict) -> str:

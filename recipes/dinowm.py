@@ -106,7 +106,8 @@ def evaluate(settings: RunConfig, encoder, device, out: Path, dataset=None) -> d
     ``dataset`` (replay goals) is opened here unless the caller already holds it."""
     setup = prepare_evaluation(settings, encoder, device, dataset)
     ev, probe, episodes, payload, dataset = settings.eval, setup.probe, setup.episodes, setup.payload, setup.dataset
-    planned = setup.run_planner(record=ev.video_episodes)
+    with_decoder = settings.decoder.name != "none"
+    planned = setup.run_planner(record=ev.video_episodes, imagine=with_decoder)
     random = {"success_rate": float("nan"), "episodes": []}
     if ev.random_baseline:
         random = setup.run(setup.random_policy(), "random actions")
@@ -121,8 +122,8 @@ def evaluate(settings: RunConfig, encoder, device, out: Path, dataset=None) -> d
         write_episode_video(out / "planning.gif", planned["frames"], [episodes[s["episode"]].goal_pixels for s in shown],
                             [f"ep{s['episode']} {'SUCCESS' if s['success'] else 'fail'}" for s in shown])
 
-    imagination = imagine(settings, setup, encoder, device, out) if settings.decoder.name != "none" else None
-    summary = lambda r: {k: v for k, v in r.items() if k not in ("episodes", "frames")}  # noqa: E731
+    imagination = imagine(settings, setup, encoder, device, out, planned) if with_decoder else None
+    summary = lambda r: {k: v for k, v in r.items() if k not in ("episodes", "frames", "imagined")}  # noqa: E731
     start = score_start_states(episodes, probe)  # the "do nothing" row
     data_spec = dataset.spec.to_dict() if dataset is not None else payload.get("dataset", {})
     info = encoder.info
@@ -176,8 +177,9 @@ def evaluate(settings: RunConfig, encoder, device, out: Path, dataset=None) -> d
     }
 
 
-def imagine(settings: RunConfig, setup, encoder, device, out: Path) -> dict:
-    """Open-loop imagination of validation trajectories, decoded: imagination.png, latent_error.png."""
+def imagine(settings: RunConfig, setup, encoder, device, out: Path, planned: dict) -> dict:
+    """Open-loop imagination of validation trajectories, decoded (imagination.png, latent_error.png),
+    and the shown episodes' executed frames above what the model expected (planning_imagined.gif)."""
     from dinowm_rl.data import Normalizer
     from dinowm_rl.evaluation.imagination import openloop_imagination, plot_latent_error, write_imagination_grid
 
@@ -191,10 +193,34 @@ def imagine(settings: RunConfig, setup, encoder, device, out: Path) -> dict:
                                   settings.decoder.steps, decoder=decoder)
     write_imagination_grid(out / "imagination.png", result.pop("truth"), result.pop("decoded"))
     plot_latent_error(out / "latent_error.png", result)
+    if planned.get("imagined"):
+        write_planning_imagination(out / "planning_imagined.gif", decoder, planned, setup, settings.env.frameskip)
     log.info("imagination: SSIM %.3f, PSNR %.1f dB over %d steps (decoder ceiling SSIM %.3f); %s",
              result["image_metrics"]["ssim"], result["image_metrics"]["psnr"], len(result["steps_ahead"]),
              result["image_metrics"]["decoder_ceiling"]["ssim"], out / "imagination.png")
     return {**result, "decoder_training": report}
+
+
+def write_planning_imagination(path: Path, decoder, planned: dict, setup, frameskip: int) -> None:
+    """Per shown episode and executed token: the real frame after it above the decoded frame the
+    model predicted for it; the right panel holds the goal above the start frame."""
+    import numpy as np
+    import torch
+    from PIL import Image
+
+    episodes, goals, labels = [], [], []
+    for frames, latents, score in zip(planned["frames"], planned["imagined"], planned["episodes"]):
+        with torch.no_grad():
+            decoded = (decoder(latents.to(next(decoder.parameters()).device)).cpu().numpy() * 255).astype(np.uint8)
+        size = frames[0].shape[0]
+        if decoded.shape[1] != size:  # the decoder draws at the dataset's frame size
+            decoded = np.stack([np.asarray(Image.fromarray(d).resize((size, size))) for d in decoded])
+        real = [frames[min((t + 1) * frameskip, len(frames) - 1)] for t in range(len(decoded))]
+        episodes.append([np.concatenate([r, d], axis=0) for r, d in zip(real, decoded)])
+        goal = setup.episodes[score["episode"]].goal_pixels
+        goals.append(np.concatenate([goal, frames[0]], axis=0))
+        labels.append(f"ep{score['episode']} real / imagined")
+    write_episode_video(path, episodes, goals, labels, fps=4)
 
 
 CONF = str(Path(__file__).resolve().parent / "conf")  # absolute: dinowm_pusht.py imports this module

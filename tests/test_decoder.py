@@ -34,7 +34,7 @@ def _model_state(tmp_path):
 
 def test_decoder_on_leaves_the_predictor_training_identical_and_draws_what_it_imagines(tmp_path):
     recipe = load_recipe("dinowm")
-    common = ("env=point", "eval.oracle=false", "eval.random_baseline=false", "eval.video_episodes=0",
+    common = ("env=point", "eval.oracle=false", "eval.random_baseline=false", "eval.video_episodes=1",
               "decoder.epochs=1", "decoder.channels=16", "decoder.steps=3", "decoder.trajectories=1")
     off = recipe.run(tiny_config(tmp_path / "off", *common))
     on = recipe.run(tiny_config(tmp_path / "on", *common, "decoder=transposed_conv"))
@@ -42,7 +42,8 @@ def test_decoder_on_leaves_the_predictor_training_identical_and_draws_what_it_im
     assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
     assert off["imagination"] is None and off["success_rate"] == on["success_rate"]
     run = tmp_path / "on" / "run"
-    for name in ("imagination.png", "latent_error.png", "checkpoints/decoder.pt"):
+    assert not (tmp_path / "off" / "run" / "planning_imagined.gif").exists()
+    for name in ("imagination.png", "latent_error.png", "planning_imagined.gif", "checkpoints/decoder.pt"):
         assert (run / name).stat().st_size > 0, name
     metrics = on["imagination"]["image_metrics"]
     assert 0 < metrics["decoder_ceiling"]["psnr"] and -1 <= metrics["ssim"] <= 1

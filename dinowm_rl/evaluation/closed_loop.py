@@ -52,6 +52,9 @@ class EpisodeBatchRecord:
     final_states: list[np.ndarray]
     frames: list[list[np.ndarray]] = field(default_factory=list)  # [episode][env step] (S, S, 3)
     final_latent_distance: list[float] = field(default_factory=list)
+    #: with ``imagine``: [episode] the model's predicted frame latents ``(tokens, P, E)``, one per
+    #: executed token (what it expected the token to lead to, from the state it planned in)
+    imagined: list[torch.Tensor] = field(default_factory=list)
 
 
 def first_tokens(policy, state: TensorDictBase, k: int) -> torch.Tensor:
@@ -93,13 +96,15 @@ class MPCController:
 
     @torch.no_grad()
     def run(self, envs, start_states: torch.Tensor, goal: TensorDictBase, budget_tokens: int, policy,
-            record: bool = False, actions_per_plan: int = 1) -> EpisodeBatchRecord:
+            record: bool = False, actions_per_plan: int = 1, imagine: bool = False) -> EpisodeBatchRecord:
         """Act for ``budget_tokens`` tokens in each of the batched real ``envs`` (``(E,)``), from
         ``start_states`` ``(E, state_dim)`` towards ``goal`` (``pixels`` and ``proprio``, ``(E,)``).
 
         ``mode="mpc"``: after each plan its first ``actions_per_plan`` tokens are executed before
         replanning. ``mode="open_loop"``: one plan, executed whole (``actions_per_plan`` is its
         horizon); the episode ends with the plan, or with the budget if that is shorter.
+        ``imagine`` (with ``record``, for a model env with ``latest_visual``) also keeps the model's
+        one-step prediction of every executed token (:attr:`EpisodeBatchRecord.imagined`).
         """
         if isinstance(policy, SequencePlanner):
             policy.reset()  # new episodes: nothing to warm-start from
@@ -111,6 +116,8 @@ class MPCController:
         if self.mode == "open_loop":
             budget_tokens = min(budget_tokens, actions_per_plan)  # one plan; the episode ends with it
         full_horizon = getattr(policy, "planning_horizon", None) if self.horizon_to_budget else None
+        imagining = imagine and record and hasattr(self.model_env, "latest_visual")
+        imagined: list[torch.Tensor] = []
         try:
             while executed < budget_tokens:
                 k = actions_per_plan
@@ -119,6 +126,9 @@ class MPCController:
                     k = min(k, policy.planning_horizon)
                 plan = first_tokens(policy, state, k)  # (E, k, A), normalised
                 for token in plan[:, : budget_tokens - executed].unbind(1):
+                    if imagining:  # what the model expects this token to lead to
+                        nxt = self.model_env.step(state.clone().set("action", token))["next"]
+                        imagined.append(self.model_env.latest_visual(nxt).float().cpu())
                     raw = self.model_env.to_env_actions(token)  # (E, f, a), clipped to the box
                     for a in raw.unbind(1):
                         obs = envs.step(obs.set("action", a))["next"]
@@ -130,5 +140,6 @@ class MPCController:
         finally:
             if full_horizon is not None:
                 policy.planning_horizon = full_horizon
+        per_episode = list(torch.stack(imagined, 1).unbind(0)) if imagined else []  # [E] (tokens, P, E)
         return EpisodeBatchRecord([s.numpy().astype(np.float64) for s in obs["state"]], frames,
-                                  state["goal_distance"].squeeze(-1).tolist())
+                                  state["goal_distance"].squeeze(-1).tolist(), per_episode)

@@ -17,14 +17,14 @@ log = logging.getLogger(__name__)
 
 def run_protocol(mpc: MPCController, make_envs, scorer, episodes: list[EvalEpisode], budget_tokens: int, policy,
                  parallel: int, seed: int, record: int = 0, desc: str = "plan", actions_per_plan: int = 1,
-                 progress: bool = True) -> dict:
+                 progress: bool = True, imagine: bool = False) -> dict:
     """Run ``policy`` on every episode; return per-episode scores and recorded frames.
 
     ``make_envs(n)`` builds a batch of ``n`` real envs (a TorchRL ``SerialEnv`` or ``ParallelEnv``);
     ``scorer`` is one env whose ``score`` judges success. ``record`` episodes (the first ones)
-    keep every frame for the video.
+    keep every frame for the video (and, with ``imagine``, the model's prediction of every token).
     """
-    scores, frames = [], []
+    scores, frames, imagined = [], [], []
     batches: dict[int, object] = {}  # one batch of real envs per chunk size
     t0 = time.time()
     for start in tqdm(range(0, len(episodes), parallel), desc=desc, unit="batch", disable=not progress):
@@ -35,7 +35,7 @@ def run_protocol(mpc: MPCController, make_envs, scorer, episodes: list[EvalEpiso
         envs = batches[len(chunk)]
         goal, starts = episode_goals(chunk), episode_starts(chunk)
         rollout = mpc.run(envs, starts, goal, budget_tokens, policy, record=start < record,
-                          actions_per_plan=actions_per_plan)
+                          actions_per_plan=actions_per_plan, imagine=imagine)
         for i, (ep, final) in enumerate(zip(chunk, rollout.final_states)):
             verdict = scorer.score(ep.goal_state, final)
             row = {"episode": ep.index, "source_episode": ep.source_episode, "start_row": ep.start_row,
@@ -45,10 +45,12 @@ def run_protocol(mpc: MPCController, make_envs, scorer, episodes: list[EvalEpiso
             scores.append(row)
             if rollout.frames and ep.index < record:
                 frames.append(rollout.frames[i])
+                if rollout.imagined:
+                    imagined.append(rollout.imagined[i])
     for envs in batches.values():
         envs.close()
     elapsed = time.time() - t0
-    return {**summarize(scores), "episodes": scores, "frames": frames, "seconds": elapsed}
+    return {**summarize(scores), "episodes": scores, "frames": frames, "imagined": imagined, "seconds": elapsed}
 
 
 def episode_goals(chunk: list[EvalEpisode]) -> TensorDict:

@@ -56,16 +56,18 @@ class EvalSetup:
         return MPCController(model_env if model_env is not None else self.model_env, mode=ev.mode,
                              horizon_to_budget=ev.horizon_to_budget)
 
-    def run_planner(self, record: int = 0) -> dict:
+    def run_planner(self, record: int = 0, imagine: bool = False) -> dict:
         """The configured planner, in the env it plans in, on every episode."""
-        return self.run(self.planner, f"plan ({self.settings.planner['name']})", self.planning_env, record=record)
+        return self.run(self.planner, f"plan ({self.settings.planner['name']})", self.planning_env, record=record,
+                        imagine=imagine)
 
-    def run(self, policy, desc: str, model_env=None, record: int = 0) -> dict:
+    def run(self, policy, desc: str, model_env=None, record: int = 0, imagine: bool = False) -> dict:
         """``policy`` (a planner in ``model_env``, or the random policy) on every episode."""
         ev = self.settings.eval
         return run_protocol(self.controller(model_env), self.make_envs, self.probe, self.episodes,
                             self.budget_tokens, policy, parallel=ev.parallel, seed=ev.seed, record=record,
-                            desc=desc, actions_per_plan=self.actions_per_plan, progress=self.settings.progress)
+                            desc=desc, actions_per_plan=self.actions_per_plan, progress=self.settings.progress,
+                            imagine=imagine)
 
     def random_policy(self) -> RandomActionPolicy:
         """Random tokens from the planner's prior, seeded by ``eval.seed``."""
