@@ -37,7 +37,8 @@ ENCODER_COMMON = ("resolution", "weights", "seed", "mean", "std")  # EncoderConf
 #: what Hydra writes into ``out_dir`` before our code runs (not foreign files): its folder and the job's log
 HYDRA_FILES = ("hydra", "*.log")
 #: outputs of the evaluate stage; a run that may replace them first marks the old ones stale
-EVAL_OUTPUTS = ("results.json", "planning.gif", "imagination.png", "latent_error.png", "planning_imagined.gif")
+EVAL_OUTPUTS = ("results.json", "planning.gif", "imagination.png", "latent_error.png", "planning_imagined.gif",
+                "image_metrics.md", "image_metrics.csv", "image_metrics.json")
 TRAIN_OUTPUTS = ("losses.png",)
 
 

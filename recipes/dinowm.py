@@ -193,12 +193,28 @@ def imagine(settings: RunConfig, setup, encoder, device, out: Path, planned: dic
                                   settings.decoder.steps, decoder=decoder)
     write_imagination_grid(out / "imagination.png", result.pop("truth"), result.pop("decoded"))
     plot_latent_error(out / "latent_error.png", result)
+    write_image_metrics_table(out, settings, result)
     if planned.get("imagined"):
         write_planning_imagination(out / "planning_imagined.gif", decoder, planned, setup, settings.env.frameskip)
     log.info("imagination: SSIM %.3f, PSNR %.1f dB over %d steps (decoder ceiling SSIM %.3f); %s",
              result["image_metrics"]["ssim"], result["image_metrics"]["psnr"], len(result["steps_ahead"]),
              result["image_metrics"]["decoder_ceiling"]["ssim"], out / "imagination.png")
     return {**result, "decoder_training": report}
+
+
+def write_image_metrics_table(out: Path, settings: RunConfig, result: dict) -> None:
+    """``image_metrics.md/.csv/.json``: the paper's Table 9 layout (decoded open-loop predictions
+    against the true frames), with the decoder's own ceiling as a second row."""
+    from dinowm_rl.evaluation.tables import Column, write_tables
+
+    m = result["image_metrics"]
+    rows = [{"row": f"{settings.encoder.name} predictor, open loop", **{k: m[k] for k in ("ssim", "psnr", "lpips")}},
+            {"row": "decoded true latents (decoder ceiling)", **m["decoder_ceiling"], "lpips": None}]
+    head = (f"Decoded predictions on {settings.env.name}: {result['n_trajectories']} validation trajectories x "
+            f"{len(result['steps_ahead'])} tokens, preset {settings.preset.name}. LPIPS: {m['lpips_status']}.\n\n")
+    write_tables(out, "image_metrics", head, [Column("", "row"), Column("SSIM", "ssim", "{:.3f}"),
+                                              Column("PSNR (dB)", "psnr", "{:.1f}"), Column("LPIPS", "lpips", "{:.3f}")],
+                 rows, meta={"env": settings.env.name, "preset": settings.preset.name})
 
 
 def write_planning_imagination(path: Path, decoder, planned: dict, setup, frameskip: int) -> None:

@@ -43,6 +43,7 @@ def test_decoder_on_leaves_the_predictor_training_identical_and_draws_what_it_im
     assert off["imagination"] is None and off["success_rate"] == on["success_rate"]
     run = tmp_path / "on" / "run"
     assert not (tmp_path / "off" / "run" / "planning_imagined.gif").exists()
+    assert "decoder ceiling" in (run / "image_metrics.md").read_text()
     for name in ("imagination.png", "latent_error.png", "planning_imagined.gif", "checkpoints/decoder.pt"):
         assert (run / name).stat().st_size > 0, name
     metrics = on["imagination"]["image_metrics"]
