@@ -246,3 +246,16 @@ def test_oracle_plans_stay_in_the_box_never_lose_to_their_init_and_cost_no_nan()
 def test_examples_run(name):
     result = doctest.testmod(importlib.import_module(name), optionflags=doctest.ELLIPSIS | doctest.NORMALIZE_WHITESPACE)
     assert result.attempted > 0 and result.failed == 0
+
+
+def test_oracle_threads_split_candidates_without_changing_the_plan():
+    env = pusht()
+    start = np.array([256, 238, 256, 256, 0, 0, 0.0])
+    goal = replay(env, start, np.tile([0, 40.0], (2, 5, 1)))
+    plans = []
+    for pool in (1, 2):
+        oracle = SimulatorCEM(pusht, OracleConfig(num_candidates=16, top_k=4, optim_steps=2, seed=3, pool=pool))
+        plans.append((oracle.plan_raw(start, goal, horizon_tokens=2, frameskip=5), oracle.last_cost))
+        oracle.close()
+    np.testing.assert_array_equal(plans[0][0], plans[1][0])
+    assert plans[0][1] == plans[1][1]
