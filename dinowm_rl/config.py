@@ -128,6 +128,9 @@ class TrainConfig(Checked):
     val_max_batches: int = field(default=0, metadata=NON_NEGATIVE)  # 0 = the whole validation split
     checkpoint_every: int = field(default=500, metadata=NON_NEGATIVE)  # steps between mid-epoch checkpoints
     resume: bool = False  # continue from ${out_dir}/checkpoints/last.pt
+    logger: str = field(default="csv", metadata=one_of("csv", "tensorboard", "wandb", "mlflow", "none"))  # torchrl logger
+    precision: str = field(default="fp32", metadata=one_of("fp32", "bf16"))  # autocast of the loss's forward
+    compile: bool = False  # torch.compile the predictor (in place: checkpoints keep their keys)
 
 
 @dataclass

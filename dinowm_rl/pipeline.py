@@ -314,12 +314,39 @@ def train_world_model(cfg: RunConfig, dataset: TrajectoryDataset, latents, split
         "frameskip": fs,
         "dataset": {"fingerprint": dataset.fingerprint(), **dataset.spec.to_dict()},
     }
+    if cfg.train.compile:
+        compile_model(model)
     trainer = Trainer(model, entry, batcher(splits.train_episodes), batcher(splits.val_episodes), cfg.train,
                       seed=cfg.seed, device=str(device), checkpoint_dir=Path(cfg.out_dir) / "checkpoints",
-                      extra=extra, progress=cfg.progress)
+                      extra=extra, progress=cfg.progress, logger=make_logger(cfg))
     trainer.fit(resume=cfg.train.resume)
     export_safetensors(trainer.dir, trainer.state())
     return trainer
+
+
+def make_logger(cfg: RunConfig):
+    """``train.logger`` as a TorchRL logger writing under ``${out_dir}/logs/train`` (None for
+    ``none``): CSV by default (``logs/train/scalars/<name>.csv``), TensorBoard, wandb or mlflow by
+    config. Scalars: ``train/loss`` per step, ``train/epoch_loss`` and ``val/*`` per epoch."""
+    kind = cfg.train.logger
+    if kind == "none":
+        return None
+    from torchrl.record.loggers import get_logger
+
+    try:
+        return get_logger(kind, logger_name=str(Path(cfg.out_dir) / "logs"), experiment_name="train")
+    except ImportError as err:
+        package = {"tensorboard": "tensorboard", "wandb": "wandb", "mlflow": "mlflow"}.get(kind, kind)
+        raise ConfigError(f"train.logger={kind} needs the {package!r} package ({err}); "
+                          f"`pip install {package}` or use train.logger=csv.") from None
+
+
+def compile_model(model) -> None:
+    """``train.compile=true``: ``torch.compile`` the model's predictor (or the whole model) in
+    place, so parameter names and checkpoints stay as they are."""
+    target = getattr(model, "predictor", model)
+    target.compile()
+    log.info("train.compile: %s compiled with torch.compile", type(target).__name__)
 
 
 DECODER_FILE = "decoder.pt"

@@ -63,8 +63,9 @@ class Trainer:
 
     def __init__(self, model: nn.Module, entry: ModelEntry, train: WindowBatcher, val: WindowBatcher,
                  config: TrainConfig, seed: int, device: str | torch.device, checkpoint_dir: str | Path,
-                 extra: dict, progress: bool = True):
+                 extra: dict, progress: bool = True, logger=None):
         self.model, self.entry, self.train_batches, self.val_batches = model.to(device), entry, train, val
+        self.logger = logger  # a torchrl.record.loggers.Logger (train.logger), or None
         self.config, self.seed, self.device = config, seed, device
         self.dir, self.extra, self.progress = Path(checkpoint_dir), extra, progress
         self.optimizer = torch.optim.AdamW(entry.param_groups(model, config), weight_decay=config.weight_decay)
@@ -105,6 +106,15 @@ class Trainer:
         log.info("resumed from %s at epoch %d step %d", path, self.epoch, self.step_in_epoch)
         return True
 
+    def _autocast(self):
+        """``train.precision=bf16``: the loss's forward under bf16 autocast (the backward follows it)."""
+        device_type = torch.device(self.device).type
+        return torch.autocast(device_type, dtype=torch.bfloat16, enabled=self.config.precision == "bf16")
+
+    def _log(self, name: str, value: float, step: int) -> None:
+        if self.logger is not None:
+            self.logger.log_scalar(name, float(value), step=step)
+
     # -- loops -------------------------------------------------------------------------------
     def _epoch_order(self) -> list[torch.Tensor]:
         g = torch.Generator().manual_seed(self.seed * 100_003 + self.epoch)
@@ -121,7 +131,8 @@ class Trainer:
         for i, starts in enumerate(self.val_batches.windows.batches(self.config.batch_size, shuffle=False)):
             if self.config.val_max_batches and i >= self.config.val_max_batches:
                 break
-            losses = self.entry.loss(self.model, self.val_batches(starts))
+            with self._autocast():
+                losses = self.entry.loss(self.model, self.val_batches(starts))
             for k, v in losses.items():
                 totals[k] = totals.get(k, 0.0) + float(v) * len(starts)
             n += len(starts)
@@ -139,7 +150,8 @@ class Trainer:
             bar = tqdm(batches[self.step_in_epoch :], desc=f"train epoch {self.epoch + 1}/{cfg.epochs}",
                        disable=not self.progress, unit="step")
             for starts in bar:
-                loss = self.entry.loss(self.model, self.train_batches(starts))["loss"]
+                with self._autocast():
+                    loss = self.entry.loss(self.model, self.train_batches(starts))["loss"]
                 self.optimizer.zero_grad(set_to_none=True)
                 loss.backward()
                 if cfg.grad_clip:
@@ -151,6 +163,7 @@ class Trainer:
                 running, seen = running + loss_value, seen + 1
                 self.step_losses.append([self.global_step, loss_value])
                 bar.set_postfix(loss=f"{running / seen:.4f}")
+                self._log("train/loss", loss_value, self.global_step)
                 if cfg.checkpoint_every and self.global_step % cfg.checkpoint_every == 0:
                     self.save()
             val = self.validate()
@@ -158,6 +171,9 @@ class Trainer:
             self.epoch_log.append({"epoch": self.epoch + 1, "train_loss": train_loss, "seconds": time.time() - t0,
                                  **{f"val_{k}": v for k, v in val.items()}})
             log.info("epoch %d: train %.5f val %.5f", self.epoch + 1, train_loss, val.get("loss", float("nan")))
+            self._log("train/epoch_loss", train_loss, self.epoch + 1)
+            for k, v in val.items():
+                self._log(f"val/{k}", v, self.epoch + 1)
             self.epoch, self.step_in_epoch = self.epoch + 1, 0
             self.save()
         return self.epoch_log
