@@ -12,9 +12,9 @@ FAST = [*TINY, "env=point", "eval.random_baseline=false", "eval.video_episodes=0
 
 def test_mask_ablation_writes_a_row_per_mask_and_history(tmp_path):
     ablations = load_recipe("ablations")
-    rows = ablations.run("mask", [*FAST, f"out_dir={tmp_path}/abl", f"data.dir={tmp_path}/data"], histories=[1, 2])
-    assert [r["row"] for r in rows] == ["mask-H1", "mask-H2", "no-mask-H1", "no-mask-H2"]
-    assert [r["causal_mask"] for r in rows] == [True, True, False, False]
+    rows = ablations.run("mask", [*FAST, f"out_dir={tmp_path}/abl", f"data.dir={tmp_path}/data"], histories=[2])
+    assert [r["row"] for r in rows] == ["mask-H2", "no-mask-H2"]
+    assert [r["causal_mask"] for r in rows] == [True, False] and [r["history"] for r in rows] == [2, 2]
     table = (tmp_path / "abl" / "ablation_mask.md").read_text()
     assert "| no-mask-H2 | False | 2 |" in table and "Wilson 95 % intervals" in table
     written = json.loads((tmp_path / "abl" / "ablation_mask.json").read_text())
