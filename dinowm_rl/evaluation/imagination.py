@@ -90,12 +90,14 @@ def plot_latent_error(path: Path, result: dict) -> None:
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    import matplotlib.ticker
 
     from dinowm_rl.data.atomic import publish
 
     fig, ax = plt.subplots(figsize=(5, 3.2))
     ax.plot(result["steps_ahead"], result["latent_mse"], "o-", label="model (open loop)")
     ax.plot(result["steps_ahead"], result["copy_start_mse"], "s--", label="nothing moves (start latent)")
+    ax.xaxis.set_major_locator(matplotlib.ticker.MaxNLocator(integer=True))
     ax.set_xlabel("tokens ahead")
     ax.set_ylabel("latent MSE")
     ax.set_title(f"open-loop prediction error, {result['n_trajectories']} validation trajectories", fontsize=9)
