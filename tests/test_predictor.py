@@ -99,3 +99,27 @@ def test_a_model_env_without_the_causal_mask_plans_without_prefix_sharing():
     env = DinoWMEnv(DinoWorldModel(cfg).eval(), -torch.ones(10), torch.ones(10))
     action = CEMPlanner(env, planning_horizon=3, optim_steps=2, num_candidates=8, top_k=2)(env.reset().expand(2))
     assert torch.isfinite(action["action"]).all()
+
+
+def test_residual_prediction_adds_the_current_frame_in_every_path(tiny_wm_config):
+    import dataclasses
+
+    wm = DinoWorldModel(dataclasses.replace(tiny_wm_config, predict_residual=True)).eval()
+    z, p, a = torch.randn(2, 4, 4, 8), torch.randn(2, 4, 2), torch.randn(2, 4, 4)
+    pe = wm.embed_proprio(p)
+    # a predictor that outputs zeros predicts "nothing moves": the current frame
+    wm.predictor.forward = lambda tokens, last_frame_only=False: torch.zeros(
+        *tokens.shape[:1], 1 if last_frame_only else tokens.shape[1], *tokens.shape[2:])
+    v, q = wm.predict_next(z[:, :3], pe[:, :3], a[:, :3])
+    torch.testing.assert_close(v, z[:, 2])
+    torch.testing.assert_close(q, pe[:, 2])
+    loss = wm.loss(z, p, a)["visual_loss"]
+    torch.testing.assert_close(loss, ((z[:, :3] - z[:, 1:]) ** 2).mean())
+    # the real predictor: the shared-prefix path adds the same current frame as the plain one
+    del wm.predictor.forward
+    visual = z[:, None, :3].expand(-1, 3, -1, -1, -1).clone()
+    visual[:, :, 2] += torch.randn(2, 3, 4, 8)
+    prop, act = pe[:, None, :3].expand(-1, 3, -1, -1), a[:, None, :3].expand(-1, 3, -1, -1)
+    shared_v, _ = wm.predict_next_shared(visual, prop, act, shared=2)
+    plain_v, _ = wm.predict_next(visual.flatten(0, 1), prop.flatten(0, 1), act.flatten(0, 1))
+    torch.testing.assert_close(shared_v, plain_v.view(2, 3, 4, 8), atol=1e-5, rtol=1e-5)

@@ -24,6 +24,7 @@ class DinoWMOptions(Checked):
     action_emb_dim: int = field(default=10, metadata=POSITIVE)  # action token embedding width
     proprio_emb_dim: int = field(default=10, metadata=POSITIVE)  # proprio embedding width
     causal_mask: bool = True  # frame-level causal attention; false: the paper's "no mask" ablation (Table 7)
+    predict_residual: bool = False  # predict each frame's change (next = current + output); not in the paper
 
 
 class DinoWMEntry(ModelEntry):
@@ -49,7 +50,7 @@ class DinoWMEntry(ModelEntry):
             proprio_dim=dims.proprio_dim, action_emb_dim=options.action_emb_dim,
             proprio_emb_dim=options.proprio_emb_dim, depth=options.depth, heads=options.heads,
             dim_head=options.dim_head, mlp_dim=options.mlp_dim, dropout=options.dropout,
-            causal_mask=options.causal_mask,
+            causal_mask=options.causal_mask, predict_residual=options.predict_residual,
         ))
 
     def config_of(self, model: DinoWorldModel) -> dict:

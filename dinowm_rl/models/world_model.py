@@ -32,6 +32,7 @@ class WorldModelConfig:
     dropout: float = 0.1
     emb_dropout: float = 0.0
     causal_mask: bool = True  # frame-level causal attention (False: the paper's "no mask" ablation)
+    predict_residual: bool = False  # predict each frame's change: next = current + predictor output
 
     @property
     def token_dim(self) -> int:
@@ -99,6 +100,8 @@ class DinoWorldModel(nn.Module):
         target_visual = visual[:, 1:].detach()
         target_proprio = proprio_emb[:, 1:].detach()
         pe = self.config.proprio_emb_dim
+        if self.config.predict_residual:  # outputs are changes of the frame they are read at
+            pred = self._add_current(pred, visual[:, :h], proprio_emb[:, :h])
         visual_loss = F.mse_loss(pred[..., :e], target_visual)
         # Every patch carries the proprio embedding, so every patch's proprio output is supervised.
         proprio_loss = F.mse_loss(pred[..., e : e + pe], target_proprio.unsqueeze(2).expand(-1, -1, pred.shape[2], -1))
@@ -106,11 +109,20 @@ class DinoWorldModel(nn.Module):
         loss = (visual_loss * e + proprio_loss * pe) / (e + pe)
         return {"loss": loss, "visual_loss": visual_loss.detach(), "proprio_loss": proprio_loss.detach()}
 
+    def _add_current(self, pred: torch.Tensor, visual: torch.Tensor, proprio_emb: torch.Tensor) -> torch.Tensor:
+        """``predict_residual``: add the current frame's visual latent ``(..., P, E)`` and proprio
+        embedding ``(..., p_e)`` (to every patch) to the predictor's output ``(..., P, D)``."""
+        e, pe = self.config.emb_dim, self.config.proprio_emb_dim
+        current = torch.cat([visual, proprio_emb.unsqueeze(-2).expand(*visual.shape[:-1], pe)], dim=-1)
+        return torch.cat([pred[..., : e + pe] + current.to(pred.dtype), pred[..., e + pe :]], dim=-1)
+
     def predict_next(
         self, visual: torch.Tensor, proprio_emb: torch.Tensor, action: torch.Tensor
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """Next frame's latent from a history ``(B, T, ...)``, ``T <= H``: ``(B, P, E), (B, 10)``."""
         pred = self.predictor(self.tokens(visual, proprio_emb, action), last_frame_only=True)[:, 0]
+        if self.config.predict_residual:
+            pred = self._add_current(pred, visual[:, -1], proprio_emb[:, -1])
         e = self.config.emb_dim
         # Proprio is read from the first patch's slot, as the reference does.
         return pred[..., :e], pred[:, 0, e : e + self.config.proprio_emb_dim]
@@ -123,5 +135,7 @@ class DinoWorldModel(nn.Module):
         prefix = self.tokens(visual[:, 0, :shared], proprio_emb[:, 0, :shared], action[:, 0, :shared])
         suffix = self.tokens(*(x[:, :, shared:].flatten(0, 1) for x in (visual, proprio_emb, action)))
         pred = self.predictor.forward_shared_prefix(prefix, suffix.view(b, n, t - shared, *suffix.shape[2:]))
+        if self.config.predict_residual:
+            pred = self._add_current(pred, visual[:, :, -1], proprio_emb[:, :, -1])
         e = self.config.emb_dim
         return pred[..., :e], pred[:, :, 0, e : e + self.config.proprio_emb_dim]
