@@ -164,6 +164,17 @@ def latent_goal_distance(visual, proprio, goal_visual, goal_proprio, alpha: floa
     return d
 
 
+def newest_slot(history: torch.Tensor, history_len: torch.Tensor, trailing: int) -> torch.Tensor:
+    """Each row's newest filled slot of ``history`` ``(*B, H, *rest)`` (``trailing = len(rest)``),
+    given ``history_len`` ``(*B, 1)``: a view when every row has the same length (the usual case
+    in planning), a gather otherwise."""
+    lengths = history_len.long()
+    if lengths.numel() and bool((lengths == lengths.reshape(-1)[0]).all()):
+        return history.select(-1 - trailing, int(lengths.reshape(-1)[0]) - 1)
+    idx = (lengths - 1).squeeze(-1).reshape(*lengths.shape[:-1], 1, *([1] * trailing))
+    return torch.take_along_dim(history, idx, dim=-1 - trailing).squeeze(-1 - trailing)
+
+
 PLANNING_COSTS = ("final", "horizon_sum")
 
 
@@ -186,14 +197,8 @@ class GoalDistanceReward(nn.Module):
         self.alpha, self.cost = alpha, cost
 
     def forward(self, visual, proprio, history_len, goal_visual, goal_proprio, previous_distance):
-        lengths = history_len.long()
-        if lengths.numel() and bool((lengths == lengths.reshape(-1)[0]).all()):  # one length (the usual): a view
-            i = int(lengths.reshape(-1)[0]) - 1
-            latest_visual, latest_proprio = visual[..., i, :, :], proprio[..., i, :]
-        else:
-            idx = (lengths - 1).squeeze(-1)  # (*B,)
-            latest_visual = torch.take_along_dim(visual, idx[..., None, None, None], dim=-3).squeeze(-3)
-            latest_proprio = torch.take_along_dim(proprio, idx[..., None, None], dim=-2).squeeze(-2)
+        latest_visual = newest_slot(visual, history_len, 2)
+        latest_proprio = newest_slot(proprio, history_len, 1)
         distance = latent_goal_distance(latest_visual, latest_proprio, goal_visual, goal_proprio, self.alpha)
         if self.cost == "horizon_sum":
             return -distance, distance
@@ -331,8 +336,7 @@ class DinoWMEnv(ModelBasedEnvBase):
     @staticmethod
     def latest_visual(state: TensorDictBase) -> torch.Tensor:
         """The newest frame latent ``(*B, P, E)`` of a state's history (observed or predicted)."""
-        idx = (state["history_len"].long() - 1).squeeze(-1)
-        return torch.take_along_dim(state["visual_history"], idx[..., None, None, None], dim=-3).squeeze(-3)
+        return newest_slot(state["visual_history"], state["history_len"], 2)
 
     def _encode(self, observations: TensorDictBase) -> tuple[torch.Tensor, torch.Tensor]:
         if self.observer is None:

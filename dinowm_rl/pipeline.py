@@ -356,8 +356,8 @@ def train_frame_decoder(cfg: RunConfig, dataset: TrajectoryDataset, latents, spl
     """Train ``decoder=transposed_conv`` on the cached (detached) latents of the training
     trajectories, after the predictor; saves ``${out_dir}/checkpoints/decoder.pt`` atomically and
     returns its report (per-epoch loss, validation SSIM/PSNR of reconstructions)."""
-    from dinowm_rl.data.atomic import publish
     from dinowm_rl.models.decoder import TransposedConvDecoder, train_decoder
+    from dinowm_rl.train.checkpoint import save_checkpoint
 
     d = cfg.decoder
     if latents is None:
@@ -369,12 +369,9 @@ def train_frame_decoder(cfg: RunConfig, dataset: TrajectoryDataset, latents, spl
 
     report = train_decoder(decoder, latents, dataset.pixels, rows(splits.train_episodes), rows(splits.val_episodes),
                            d.epochs, d.batch_size, d.lr, seed=cfg.seed + 1, device=device, progress=cfg.progress)
-    folder = Path(cfg.out_dir) / "checkpoints"
-    folder.mkdir(parents=True, exist_ok=True)
-    tmp = folder / f".{DECODER_FILE}.tmp-{os.getpid()}"
-    torch.save({"config": dataclasses.asdict(d), "num_patches": latents.shape[1], "emb_dim": latents.shape[2],
-                "frame_size": int(dataset.pixels.shape[1]), "state_dict": decoder.state_dict(), "report": report}, tmp)
-    publish(tmp, folder / DECODER_FILE)
+    save_checkpoint(Path(cfg.out_dir) / "checkpoints" / DECODER_FILE,
+                    {"config": dataclasses.asdict(d), "num_patches": latents.shape[1], "emb_dim": latents.shape[2],
+                     "frame_size": int(dataset.pixels.shape[1]), "model": decoder.state_dict(), "report": report})
     log.info("decoder: validation reconstruction SSIM %.3f, PSNR %.1f dB", report["val_reconstruction"]["ssim"],
              report["val_reconstruction"]["psnr"])
     return report
@@ -387,10 +384,10 @@ def load_frame_decoder(path: Path, device="cpu"):
     if not Path(path).is_file():
         raise CheckpointError(f"{path}: no decoder checkpoint; train one with decoder=transposed_conv "
                               f"(stages including train), or drop the decoder with decoder=none.")
-    payload = torch.load(path, map_location=device, weights_only=True)
+    payload = torch.load(path, map_location=device, weights_only=True)  # not a world-model checkpoint
     decoder = TransposedConvDecoder(payload["num_patches"], payload["emb_dim"], payload["frame_size"],
                                     payload["config"]["channels"])
-    decoder.load_state_dict(payload["state_dict"])
+    decoder.load_state_dict(payload["model"])
     return decoder.to(device).eval(), payload["report"]
 
 
