@@ -150,6 +150,7 @@ class EvalConfig(Checked):
     mode: str = field(default="mpc", metadata=one_of("mpc", "open_loop"))  # replan every actions_per_plan tokens,
     # or plan once and execute the whole plan (the paper's open-loop rows)
     oracle: bool = True  # also run CEM in the real simulator (simulator state: an upper bound, not the method)
+    oracle_episodes: int = field(default=0, metadata=NON_NEGATIVE)  # the oracle on the first N episodes only (0: all)
     # the planners' cost: final (goal distance at the horizon's end, the paper's) | horizon_sum (summed over
     # every step of the horizon); the oracle uses the same
     planning_cost: str = field(default="final", metadata=one_of("final", "horizon_sum"))

@@ -23,7 +23,7 @@ from dinowm_rl.data.dataset import DATASET_KIND
 from dinowm_rl.data.latent_cache import EncodedOnTheFly, open_latent_cache
 from dinowm_rl.encoders import FrozenEncoder, encoder_factory, make_encoder
 from dinowm_rl.envs import ENVS, make_env
-from dinowm_rl.errors import CheckpointError, ConfigError, DataError
+from dinowm_rl.errors import CheckpointError, ConfigError, DataError, UnknownNameError
 from dinowm_rl.models.observation import Observer
 from dinowm_rl.models.registry import MODELS, ModelDims
 from dinowm_rl.planners.registry import PLANNERS, planner_config
@@ -178,15 +178,33 @@ def _user_key(key: str) -> str:
     return key
 
 
+def _option_defaults(saved: dict) -> dict:
+    """``{"model_options.<key>": default}`` of the checkpoint's model entry's options dataclass.
+
+    An option added to a model after a checkpoint was written is absent from that checkpoint; its
+    default is, by the rule every new option follows, the behaviour the checkpoint was trained with."""
+    try:
+        entry = MODELS.get(saved.get("model", {}).get("name", "dinowm"))
+    except UnknownNameError:  # an unknown model name is reported by the comparison itself
+        return {}
+    return {f"model_options.{f.name}": f.default for f in dataclasses.fields(entry.options)
+            if f.default is not dataclasses.MISSING}
+
+
 def check_checkpoint_matches(path: Path, cfg: RunConfig, for_resume: bool) -> dict:
     """Load ``path`` and refuse it if it was trained with other model-relevant settings."""
     payload = load_checkpoint(path, mmap=True)  # only its config is read here; tensors are loaded later
     saved, now = payload["config"], dataclasses.asdict(cfg)
+    defaults = _option_defaults(saved)
     differ = []
     for key in RESUME_KEYS if for_resume else MODEL_KEYS:
         a, b = _flatten(key, _lookup(saved, key)), _flatten(key, _lookup(now, key))
-        differ += [f"{_user_key(k)}: checkpoint {a.get(k, '<absent>')!r}, config {b.get(k, '<absent>')!r}"
-                   for k in sorted(set(a) | set(b)) if a.get(k, "<absent>") != b.get(k, "<absent>")]
+        for k in sorted(set(a) | set(b)):
+            mine, theirs = a.get(k, "<absent>"), b.get(k, "<absent>")
+            if mine == "<absent>" and k in defaults and theirs == defaults[k]:
+                continue  # an option added after this checkpoint, at its default: the behaviour it was trained with
+            if mine != theirs:
+                differ.append(f"{_user_key(k)}: checkpoint {mine!r}, config {theirs!r}")
     if differ:
         fix = ("resume with the same settings, or train into a new out_dir" if for_resume
                else "set the same values (e.g. the same preset), or point eval.checkpoint at a matching checkpoint")

@@ -94,9 +94,11 @@ def run(cfg: DictConfig) -> dict:
         log.info("chamfer distance %.3f (random %.3f, do nothing %.3f, oracle in the simulator %.3f) over %d episodes",
                  results["chamfer_distance"], results["random_chamfer_distance"],
                  results["do_nothing_chamfer_distance"], results["oracle_chamfer_distance"], results["n_episodes"])
-    log.info("success %.3f (random %.3f, do nothing %.3f, oracle in the simulator %.3f) over %d episodes; results in %s",
+    oracle_note = ("" if results["oracle_n_episodes"] in (0, results["n_episodes"])
+                   else f" on the first {results['oracle_n_episodes']} episodes")
+    log.info("success %.3f (random %.3f, do nothing %.3f, oracle in the simulator %.3f%s) over %d episodes; results in %s",
              results["success_rate"], results["random_success_rate"], results["start_summary"]["success_rate"],
-             results["oracle_success_rate"], results["n_episodes"], out / "results.json")
+             results["oracle_success_rate"], oracle_note, results["n_episodes"], out / "results.json")
     return results
 
 
@@ -112,8 +114,10 @@ def evaluate(settings: RunConfig, encoder, device, out: Path, dataset=None) -> d
     if ev.random_baseline:
         random = setup.run(setup.random_policy(), "random actions")
     oracle = {"success_rate": float("nan"), "episodes": []}
+    # eval.oracle_episodes > 0: the simulator oracle (the costliest row on CPU) on the first N episodes only
+    oracle_on = episodes[: ev.oracle_episodes] if ev.oracle_episodes else episodes
     if ev.oracle:  # the same episodes, budget and search sizes, planned in the real simulator
-        oracle = run_oracle_protocol(lambda: pipeline.make_eval_env(settings), probe, episodes,
+        oracle = run_oracle_protocol(lambda: pipeline.make_eval_env(settings), probe, oracle_on,
                                      min(setup.budget_tokens, setup.horizon) if ev.mode == "open_loop"
                                      else setup.budget_tokens, settings.env.frameskip,
                                      pipeline.oracle_config(settings), progress=settings.progress)
@@ -142,6 +146,9 @@ def evaluate(settings: RunConfig, encoder, device, out: Path, dataset=None) -> d
         "success_rate_ci95": planned.get("success_rate_ci95"),
         "random_success_rate_ci95": random.get("success_rate_ci95"),
         "oracle_success_rate_ci95": oracle.get("success_rate_ci95"),
+        # the oracle's episodes (the first oracle_n_episodes) and the planner's success on exactly those
+        "oracle_n_episodes": len(oracle["episodes"]),
+        "success_rate_on_oracle_episodes": _success_on(planned["episodes"][: len(oracle["episodes"])]),
         "n_episodes": len(episodes),
         "eval_seed": ev.seed,
         "goal_source": settings.env.goal_source,
@@ -175,6 +182,11 @@ def evaluate(settings: RunConfig, encoder, device, out: Path, dataset=None) -> d
         "final_val_loss": payload["epoch_log"][-1]["val_loss"] if payload.get("epoch_log") else None,
         "imagination": imagination,  # decoder=transposed_conv: open-loop errors and image metrics
     }
+
+
+def _success_on(episodes: list[dict]) -> float:
+    """Success rate over these episode summaries (NaN for none)."""
+    return sum(bool(e["success"]) for e in episodes) / len(episodes) if episodes else float("nan")
 
 
 def imagine(settings: RunConfig, setup, encoder, device, out: Path, planned: dict) -> dict:

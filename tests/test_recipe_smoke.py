@@ -34,8 +34,13 @@ def test_end_to_end_smoke_and_same_seed_same_results(tmp_path):
     assert again["episodes"] == results["episodes"]
     # ... also from another out_dir, pointing eval.checkpoint at the saved model
     elsewhere = recipe.run(tiny_config(tmp_path, "stages=[evaluate]", f"out_dir={tmp_path}/other",
-                                       f"eval.checkpoint={out}/checkpoints/last.pt", "eval.random_baseline=false"))
+                                       f"eval.checkpoint={out}/checkpoints/last.pt", "eval.random_baseline=false",
+                                       "eval.oracle_episodes=1"))
     assert elsewhere["episodes"] == results["episodes"]
+    # eval.oracle_episodes=1: the oracle on the first episode only, the planner's figure on it beside
+    assert results["oracle_n_episodes"] == 2 and elsewhere["oracle_n_episodes"] == 1
+    assert [e["episode"] for e in elsewhere["oracle_episodes"]] == [results["oracle_episodes"][0]["episode"]]
+    assert elsewhere["success_rate_on_oracle_episodes"] == float(results["episodes"][0]["success"])
     assert again["random_episodes"] == results["random_episodes"]
 
 

@@ -30,7 +30,7 @@ from dinowm_rl.data import dataset as dataset_module
 from dinowm_rl.data.atomic import BLOCK, OWNER_MARKER, SAMPLED_BLOCKS, folder_lock
 from dinowm_rl.errors import (CheckpointError, ConfigError, DataError, DinoWMError, StaleLatentsError,
                               UnknownNameError)
-from helpers import TINY, load_recipe, tiny_config
+from helpers import TINY, load_recipe, tiny_config, tiny_settings
 
 RECIPE = Path(__file__).resolve().parents[1] / "recipes" / "dinowm_pusht.py"
 
@@ -447,6 +447,22 @@ def test_checkpoint_of_another_model_config_names_the_key(work, recipe, override
     msg = one_line(err.value)
     assert key in msg and "last.pt" in msg, msg
     assert snapshot(work) == before
+
+
+def test_checkpoint_from_before_an_option_existed_loads_at_its_default_only(work):
+    """A checkpoint written before ``model.predict_residual`` existed was trained without it: the
+    option at its default matches; the option switched on does not."""
+    from dinowm_rl.pipeline import check_checkpoint_matches
+    from dinowm_rl.train.checkpoint import load_checkpoint, save_checkpoint
+
+    path = work / "run" / "checkpoints" / "last.pt"
+    payload = load_checkpoint(path)
+    del payload["config"]["model_options"]["predict_residual"]
+    old = work / "old.pt"
+    save_checkpoint(old, payload)
+    check_checkpoint_matches(old, tiny_settings(work), for_resume=False)
+    with pytest.raises(CheckpointError, match="model.predict_residual: checkpoint '<absent>', config True"):
+        check_checkpoint_matches(old, tiny_settings(work, "model.predict_residual=true"), for_resume=False)
 
 
 # -- 14. paths that cannot be created -----------------------------------------------------------

@@ -1,13 +1,16 @@
 """ViT predictor over patch tokens with a frame-level causal mask (DINO-WM, Sec. 3.2).
 
 Tokens of frame ``t`` attend to every token of frames ``<= t``; no patchify, learned absolute
-position embedding over ``num_frames * num_patches`` slots, pre-LN blocks, fused attention.
+position embedding over ``num_frames * num_patches`` slots, pre-LN blocks, fused attention
+(dropout with cheap CPU masks: :mod:`dinowm_rl.models.dropout`).
 """
 from __future__ import annotations
 
 import torch
 import torch.nn.functional as F
 from torch import nn
+
+from dinowm_rl.models.dropout import Dropout, attention
 
 
 def frame_causal_mask(num_frames: int, num_patches: int, device=None) -> torch.Tensor:
@@ -29,7 +32,7 @@ class Attention(nn.Module):
         inner = heads * dim_head
         self.norm = nn.LayerNorm(dim)
         self.to_qkv = nn.Linear(dim, inner * 3, bias=False)
-        self.to_out = nn.Sequential(nn.Linear(inner, dim), nn.Dropout(dropout))
+        self.to_out = nn.Sequential(nn.Linear(inner, dim), Dropout(dropout))
 
     def _split(self, t: torch.Tensor) -> torch.Tensor:  # (B, N, h*d) -> (B, h, N, d)
         b, n, _ = t.shape
@@ -44,10 +47,8 @@ class Attention(nn.Module):
             k, v = F.linear(h, w_kv).chunk(2, dim=-1)
         else:
             q, k, v = self.to_qkv(h).chunk(3, dim=-1)
-        out = F.scaled_dot_product_attention(
-            self._split(q), self._split(k), self._split(v),
-            attn_mask=mask, dropout_p=self.dropout if self.training else 0.0,
-        )  # (B, h, Nq, d)
+        out = attention(self._split(q), self._split(k), self._split(v), mask,
+                        p=self.dropout, training=self.training)  # (B, h, Nq, d)
         b, _, n, _ = out.shape
         return self.to_out(out.transpose(1, 2).reshape(b, n, -1))
 
@@ -56,8 +57,8 @@ class FeedForward(nn.Module):
     def __init__(self, dim: int, hidden: int, dropout: float):
         super().__init__()
         self.net = nn.Sequential(
-            nn.LayerNorm(dim), nn.Linear(dim, hidden), nn.GELU(), nn.Dropout(dropout),
-            nn.Linear(hidden, dim), nn.Dropout(dropout),
+            nn.LayerNorm(dim), nn.Linear(dim, hidden), nn.GELU(), Dropout(dropout),
+            nn.Linear(hidden, dim), Dropout(dropout),
         )
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
@@ -86,7 +87,7 @@ class CausalFramePredictor(nn.Module):
         super().__init__()
         self.num_patches, self.num_frames, self.causal = num_patches, num_frames, causal
         self.pos_embedding = nn.Parameter(torch.randn(1, num_frames * num_patches, dim))
-        self.emb_dropout = nn.Dropout(emb_dropout)
+        self.emb_dropout = Dropout(emb_dropout)
         self.layers = nn.ModuleList(
             nn.ModuleList([Attention(dim, heads, dim_head, dropout), FeedForward(dim, mlp_dim, dropout)])
             for _ in range(depth)
