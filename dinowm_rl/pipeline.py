@@ -30,6 +30,7 @@ from dinowm_rl.planners.registry import PLANNERS, planner_config
 from dinowm_rl.runtime import resolve_precision
 from dinowm_rl.train import Trainer, WindowBatcher, export_safetensors, load_checkpoint
 from dinowm_rl.train.checkpoint import LAST
+from dinowm_rl.train.distributed import World
 
 log = logging.getLogger(__name__)
 RUN_KIND = "run"
@@ -306,12 +307,15 @@ def fit_normalizers(dataset: TrajectoryDataset, train_episodes: torch.Tensor) ->
 
 # -- model ---------------------------------------------------------------------------------------
 def train_world_model(cfg: RunConfig, dataset: TrajectoryDataset, latents, splits: Splits,
-                      encoder: FrozenEncoder, device) -> Trainer:
+                      encoder: FrozenEncoder, device, world: World | None = None) -> Trainer:
     """Train (or resume) the configured `MODELS` entry; checkpoints land in ``${out_dir}/checkpoints``.
 
     ``latents`` feed latent-space models; pixel-space models (``entry.inputs == "pixels"``) read
-    the dataset's frames instead, through the same frameskip windows.
+    the dataset's frames instead, through the same frameskip windows. Under torchrun (``world``
+    of several ranks) every rank builds the same initial model from ``seed``, then draws its own
+    dropout masks (seed + rank); rank 0 alone logs, exports and writes checkpoints.
     """
+    world = world if world is not None else World()
     torch.manual_seed(cfg.seed)
     entry = MODELS.get(cfg.model.name)
     frames = latents if entry.inputs == "latents" else dataset.pixels
@@ -319,6 +323,8 @@ def train_world_model(cfg: RunConfig, dataset: TrajectoryDataset, latents, split
     dims = ModelDims(frame_shape=tuple(frames.shape[1:]), action_dim=cfg.env.frameskip * dataset.actions.shape[-1],
                      proprio_dim=dataset.proprio.shape[-1])
     model = entry.build(model_options(cfg), dims, cfg.model.history)
+    if world.distributed:
+        torch.manual_seed(cfg.seed + 1_000_003 * world.rank)  # each rank its own dropout stream
     h, fs = cfg.model.history, cfg.env.frameskip
 
     def batcher(episodes):
@@ -336,9 +342,12 @@ def train_world_model(cfg: RunConfig, dataset: TrajectoryDataset, latents, split
         compile_model(model)
     trainer = Trainer(model, entry, batcher(splits.train_episodes), batcher(splits.val_episodes), cfg.train,
                       seed=cfg.seed, device=str(device), checkpoint_dir=Path(cfg.out_dir) / "checkpoints",
-                      extra=extra, progress=cfg.progress, logger=make_logger(cfg))
+                      extra=extra, progress=cfg.progress and world.is_main,
+                      logger=make_logger(cfg) if world.is_main else None, world=world)
     trainer.fit(resume=cfg.train.resume)
-    export_safetensors(trainer.dir, trainer.state())
+    state = trainer.state()  # a collective under torchrun: every rank calls it
+    if world.is_main:
+        export_safetensors(trainer.dir, state)
     return trainer
 
 

@@ -4,6 +4,7 @@
     python recipes/dinowm.py env=point planner=cem_plan
     python recipes/dinowm.py preset=paper             # the paper's sizes (GPU)
     python recipes/dinowm.py stages=[evaluate]        # re-plan with the trained checkpoint
+    torchrun --nproc_per_node=4 recipes/dinowm.py preset=paper   # DDP training on 4 GPUs (gloo on CPU)
 
 Each stage does its own work and reads what earlier runs left on disk, checked:
 ``generate`` -> data.dir, ``encode`` -> data.dir/latents, ``train`` -> out_dir/checkpoints,
@@ -28,6 +29,7 @@ from dinowm_rl.evaluation import plot_losses, write_episode_video
 from dinowm_rl.evaluation.setup import prepare_evaluation
 from dinowm_rl.evaluation.runner import run_oracle_protocol, score_start_states
 from dinowm_rl.runtime import malloc_tuned, reexec_with_tuned_malloc, resolve_precision
+from dinowm_rl.train.distributed import init_distributed, shutdown_distributed
 
 log = logging.getLogger("dinowm")
 
@@ -37,7 +39,10 @@ def run(cfg: DictConfig) -> dict:
     t_start = time.time()
     logging.getLogger("torchrl").setLevel(logging.WARNING)  # its per-storage INFO lines drown the progress bars
     settings = validate_config(cfg)  # types, ranges, unknown keys
-    device = resolve_device(settings.device)
+    # torchrun: join the process group; rank 0 generates, encodes, writes and evaluates, all ranks train
+    world, device = init_distributed(resolve_device(settings.device))
+    if not world.is_main:
+        logging.getLogger().setLevel(logging.WARNING)  # one readable log: rank 0's
     pipeline.preflight(settings)  # names, options, folders, checkpoints: all before any work
     stages, out = set(settings.stages), Path(settings.out_dir)
     timings: dict[str, float] = {}
@@ -50,33 +55,44 @@ def run(cfg: DictConfig) -> dict:
     # 1. Offline data: scripted exploration in the real env, stored as a TorchRL memmap storage.
     #    Opened (and checked) once; later stages reuse it.
     dataset = None
-    if "generate" in stages:
+    if "generate" in stages and world.is_main:
         t = time.time()
         dataset = pipeline.generate(settings)
         timings["generate_s"] = time.time() - t
+    world.barrier()  # the other ranks open what rank 0 wrote
     needs_data = bool(stages & {"encode", "train"}) or ("evaluate" in stages and settings.env.goal_source == "replay")
     if dataset is None and needs_data:
         dataset = pipeline.open_dataset(settings)
 
     # 2. Every frame encoded once into an on-disk latent cache, tied to its dataset.
     latents = None
-    if "encode" in stages:
+    if "encode" in stages and world.is_main:
         t = time.time()
         latents = pipeline.encode(settings, dataset, encoder)
         timings["encode_s"] = time.time() - t
+    world.barrier()
 
     # 3. Predictor trained by teacher forcing on latent windows.
     if "train" in stages:
         t = time.time()
         if latents is None:
             latents = pipeline.open_latents(settings, dataset, encoder)  # None for pixel-space models
-        pipeline.mark_stale(out, pipeline.EVAL_OUTPUTS + pipeline.TRAIN_OUTPUTS)  # inputs checked: now replace
+        if world.is_main:
+            pipeline.mark_stale(out, pipeline.EVAL_OUTPUTS + pipeline.TRAIN_OUTPUTS)  # inputs checked: now replace
+        world.barrier()
         splits = pipeline.split(settings, dataset.n_episodes)
-        trainer = pipeline.train_world_model(settings, dataset, latents, splits, encoder, device)
+        trainer = pipeline.train_world_model(settings, dataset, latents, splits, encoder, device, world)
+        if not world.is_main:  # rank 0 alone plots, trains the decoder and evaluates
+            log.warning("rank %d of %d: training done; rank 0 writes the outputs", world.rank, world.world_size)
+            shutdown_distributed()
+            return {}
         plot_losses(out / "losses.png", trainer.epoch_log, trainer.step_losses)
         if settings.decoder.name != "none":  # its own loop on detached latents, after the predictor
             pipeline.train_frame_decoder(settings, dataset, latents, splits, device)
         timings["train_s"] = time.time() - t
+    shutdown_distributed()
+    if not world.is_main:
+        return {}
 
     if "evaluate" not in stages:
         log.info("stages %s done; no evaluate stage, so %s is left as it was", settings.stages, out / "results.json")

@@ -6,6 +6,12 @@ statistics fitted on training episodes. The model's own `MODELS` entry supplies 
 the optimiser's parameter groups.
 A checkpoint is written after every epoch and every ``checkpoint_every`` steps, so a crash loses
 at most that much work; ``resume`` continues from ``last.pt`` with the same batch order.
+
+Under ``torchrun`` (a :class:`~dinowm_rl.train.distributed.World` of several ranks) the loss runs
+inside ``DistributedDataParallel``: each rank takes its slice of the same global batch, gradients
+are averaged with the slice sizes as weights (the global batch's gradient), validation losses are
+summed over ranks, and only rank 0 writes ``last.pt`` (with every rank's RNG state, so that a
+resumed run continues each rank's dropout stream).
 """
 from __future__ import annotations
 
@@ -24,6 +30,7 @@ from dinowm_rl.data.windows import FrameskipWindows
 from dinowm_rl.config import TrainConfig
 from dinowm_rl.models.registry import ModelEntry
 from dinowm_rl.train.checkpoint import LAST, load_checkpoint, save_checkpoint
+from dinowm_rl.train.distributed import World
 
 log = logging.getLogger(__name__)
 
@@ -63,8 +70,16 @@ class Trainer:
 
     def __init__(self, model: nn.Module, entry: ModelEntry, train: WindowBatcher, val: WindowBatcher,
                  config: TrainConfig, seed: int, device: str | torch.device, checkpoint_dir: str | Path,
-                 extra: dict, progress: bool = True, logger=None):
+                 extra: dict, progress: bool = True, logger=None, world: World | None = None):
         self.model, self.entry, self.train_batches, self.val_batches = model.to(device), entry, train, val
+        self.world = world if world is not None else World()
+        self.loss_module = _EntryLoss(entry, self.model)
+        if self.world.distributed:
+            from torch.nn.parallel import DistributedDataParallel
+
+            on_cuda = torch.device(device).type == "cuda"
+            self.loss_module = DistributedDataParallel(self.loss_module, device_ids=[torch.device(device)] if on_cuda
+                                                       else None)
         self.logger = logger  # a torchrl.record.loggers.Logger (train.logger), or None
         self.config, self.seed, self.device = config, seed, device
         self.dir, self.extra, self.progress = Path(checkpoint_dir), extra, progress
@@ -81,6 +96,7 @@ class Trainer:
             "epoch": self.epoch, "step_in_epoch": self.step_in_epoch, "global_step": self.global_step,
             "epoch_log": self.epoch_log, "step_losses": self.step_losses,
             "torch_rng": torch.get_rng_state(),
+            **({"torch_rng_per_rank": self.world.gather(torch.get_rng_state())} if self.world.distributed else {}),
             "model_name": self.entry.name,
             "world_model_config": self.entry.config_of(self.model),
             "train_config": asdict(self.config),
@@ -88,8 +104,12 @@ class Trainer:
         }
 
     def save(self) -> Path:
+        """Write ``last.pt`` (rank 0 only; every rank must call it: it gathers their RNG states)."""
         path = self.dir / LAST
-        save_checkpoint(path, self.state())
+        state = self.state()
+        if self.world.is_main:
+            save_checkpoint(path, state)
+        self.world.barrier()  # nobody runs ahead of a checkpoint it might resume from
         return path
 
     def restore(self) -> bool:
@@ -102,7 +122,11 @@ class Trainer:
         self.epoch, self.step_in_epoch = payload["epoch"], payload["step_in_epoch"]
         self.global_step = payload["global_step"]
         self.epoch_log, self.step_losses = payload["epoch_log"], payload["step_losses"]
-        torch.set_rng_state(payload["torch_rng"].cpu())
+        per_rank = payload.get("torch_rng_per_rank")
+        if self.world.distributed and per_rank is not None and len(per_rank) == self.world.world_size:
+            torch.set_rng_state(per_rank[self.world.rank].cpu())
+        else:
+            torch.set_rng_state(payload["torch_rng"].cpu())
         log.info("resumed from %s at epoch %d step %d", path, self.epoch, self.step_in_epoch)
         return True
 
@@ -119,9 +143,22 @@ class Trainer:
     def _epoch_order(self) -> list[torch.Tensor]:
         g = torch.Generator().manual_seed(self.seed * 100_003 + self.epoch)
         batches = list(self.train_batches.windows.batches(self.config.batch_size, generator=g))
+        if self.world.distributed:  # every rank needs a non-empty slice: a last batch smaller than the world is dropped
+            batches = [b for b in batches if len(b) >= self.world.world_size]
         if self.config.max_steps_per_epoch:
             batches = batches[: self.config.max_steps_per_epoch]
         return batches
+
+    def _train_loss(self, starts: torch.Tensor) -> tuple[torch.Tensor, float]:
+        """This rank's weighted loss on its slice of the global batch ``starts`` (what it back-
+        propagates), and the global batch's mean loss (what is logged)."""
+        local = self.world.shard(starts)
+        with self._autocast():
+            loss = self.loss_module(self.train_batches(local))["loss"]
+        if not self.world.distributed:
+            return loss, loss.item()
+        global_mean = self.world.sum([loss.item() * len(local)])[0] / len(starts)
+        return loss * self.world.loss_weight(len(local), len(starts)), global_mean
 
     @torch.no_grad()
     def validate(self) -> dict[str, float]:
@@ -131,11 +168,18 @@ class Trainer:
         for i, starts in enumerate(self.val_batches.windows.batches(self.config.batch_size, shuffle=False)):
             if self.config.val_max_batches and i >= self.config.val_max_batches:
                 break
+            local = self.world.shard(starts)  # every rank scores its slice; the sums are added below
+            if len(local) == 0:
+                continue
             with self._autocast():
-                losses = self.entry.loss(self.model, self.val_batches(starts))
+                losses = self.entry.loss(self.model, self.val_batches(local))
             for k, v in losses.items():
-                totals[k] = totals.get(k, 0.0) + float(v) * len(starts)
-            n += len(starts)
+                totals[k] = totals.get(k, 0.0) + float(v) * len(local)
+            n += len(local)
+        if self.world.distributed:
+            names = sorted(totals)
+            *sums, n = self.world.sum([totals[k] for k in names] + [n])
+            totals = dict(zip(names, sums))
         return {k: v / max(n, 1) for k, v in totals.items()}
 
     def fit(self, resume: bool = False) -> list[dict]:
@@ -150,16 +194,14 @@ class Trainer:
             bar = tqdm(batches[self.step_in_epoch :], desc=f"train epoch {self.epoch + 1}/{cfg.epochs}",
                        disable=not self.progress, unit="step")
             for starts in bar:
-                with self._autocast():
-                    loss = self.entry.loss(self.model, self.train_batches(starts))["loss"]
+                loss, loss_value = self._train_loss(starts)
                 self.optimizer.zero_grad(set_to_none=True)
-                loss.backward()
+                loss.backward()  # under DDP: gradients averaged over ranks here
                 if cfg.grad_clip:
                     torch.nn.utils.clip_grad_norm_(self.model.parameters(), cfg.grad_clip)
                 self.optimizer.step()
                 self.step_in_epoch += 1
                 self.global_step += 1
-                loss_value = loss.item()
                 running, seen = running + loss_value, seen + 1
                 self.step_losses.append([self.global_step, loss_value])
                 bar.set_postfix(loss=f"{running / seen:.4f}")
@@ -177,3 +219,15 @@ class Trainer:
             self.epoch, self.step_in_epoch = self.epoch + 1, 0
             self.save()
         return self.epoch_log
+
+
+class _EntryLoss(nn.Module):
+    """``entry.loss(model, batch)`` as a module's forward, so that DDP can wrap it (the model's own
+    ``forward`` is not its loss); holds ``model``, so parameters and state dict are the model's."""
+
+    def __init__(self, entry: ModelEntry, model: nn.Module):
+        super().__init__()
+        self.entry, self.model = entry, model
+
+    def forward(self, batch: TensorDict) -> dict[str, torch.Tensor]:
+        return self.entry.loss(self.model, batch)

@@ -1,0 +1,91 @@
+"""torchrun DDP on CPU (gloo, 2 processes, tiny sizes): the same parameters as one process with the
+same global batch and seed, one set of outputs, and resume after a stop between epochs."""
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+
+from dinowm_rl.train.distributed import World, world_from_env
+from helpers import TINY
+
+RECIPE = Path(__file__).resolve().parents[1] / "recipes" / "dinowm.py"
+#: dropout 0 (each rank draws its own masks), global batch 8 = 2 ranks x 4, four steps per epoch
+DDP_TINY = [*TINY, "model.dropout=0", "train.batch_size=8", "train.max_steps_per_epoch=4", "eval.oracle=false",
+            "eval.random_baseline=false"]
+#: the tolerance on every parameter: gloo sums the two ranks' gradients in another order than one
+#: process sums the batch, so parameters agree to float32 rounding (measured: 1.2e-7 after 8 steps;
+#: one epoch moves them by 2e-3)
+ATOL = 1e-5
+
+
+def run(tmp: Path, out: str, *overrides: str, ranks: int = 1) -> subprocess.CompletedProcess:
+    launcher = ([sys.executable, "-m", "torch.distributed.run", "--standalone", f"--nproc_per_node={ranks}"]
+                if ranks > 1 else [sys.executable])
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    done = subprocess.run([*launcher, str(RECIPE), *DDP_TINY, f"out_dir={tmp}/{out}", f"data.dir={tmp}/data",
+                           *overrides], capture_output=True, text=True, timeout=600, env=env)
+    assert done.returncode == 0, (done.stdout + done.stderr)[-4000:]
+    return done
+
+
+def params(tmp: Path, out: str) -> dict:
+    return torch.load(tmp / out / "checkpoints" / "last.pt", map_location="cpu", weights_only=True)["model"]
+
+
+def max_difference(a: dict, b: dict) -> float:
+    assert a.keys() == b.keys()
+    return max(float((a[k].float() - b[k].float()).abs().max()) for k in a)
+
+
+@pytest.fixture(scope="module")
+def ddp_runs(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("ddp")
+    # two ranks generate (rank 0), encode (rank 0) and train one epoch, then stop
+    run(tmp, "ddp", "stages=[generate,encode,train]", "train.epochs=1", ranks=2)
+    after_one = params(tmp, "ddp")
+    # ... and resume for the second epoch, then evaluate on rank 0
+    run(tmp, "ddp", "stages=[train,evaluate]", "train.epochs=2", "train.resume=true", ranks=2)
+    run(tmp, "ddp_straight", "stages=[train]", "train.epochs=2", ranks=2)  # two epochs without a stop
+    run(tmp, "single", "stages=[train]", "train.epochs=2")  # one process, same global batch
+    return tmp, after_one
+
+
+def test_two_ranks_train_the_same_parameters_as_one_process(ddp_runs):
+    tmp, after_one = ddp_runs
+    single, ddp = params(tmp, "single"), params(tmp, "ddp_straight")
+    assert max_difference(after_one, single) > 100 * ATOL  # a second epoch moved them: the check can fail
+    assert max_difference(ddp, single) < ATOL
+
+
+def test_resume_after_a_stop_between_epochs_reaches_the_uninterrupted_parameters(ddp_runs):
+    tmp, _ = ddp_runs
+    assert max_difference(params(tmp, "ddp"), params(tmp, "ddp_straight")) < ATOL
+    payload = torch.load(tmp / "ddp" / "checkpoints" / "last.pt", map_location="cpu", weights_only=True)
+    assert payload["epoch"] == 2 and len(payload["torch_rng_per_rank"]) == 2
+
+
+def test_only_rank_zero_writes_outputs(ddp_runs):
+    tmp, _ = ddp_runs
+    out = tmp / "ddp"
+    results = json.loads((out / "results.json").read_text())
+    assert results["n_episodes"] == 2
+    assert sorted(p.name for p in (out / "checkpoints").iterdir()) == ["last.pt", "world_model.json",
+                                                                       "world_model.safetensors"]
+    assert not list(out.rglob("*.tmp*")) and len(list(out.glob("results*.json"))) == 1
+    rows = (out / "logs" / "train" / "scalars" / "train" / "loss.csv").read_text().strip().splitlines()
+    assert len(rows) == 8  # one row per global step of the two epochs, written by rank 0 alone
+
+
+def test_world_without_torchrun_is_one_process(monkeypatch):
+    for key in ("RANK", "WORLD_SIZE", "LOCAL_RANK"):
+        monkeypatch.delenv(key, raising=False)
+    world = world_from_env()
+    assert world == World() and world.is_main and not world.distributed
+    assert world.sum([1.5, 2.0]) == [1.5, 2.0] and world.gather("x") == ["x"]
+    monkeypatch.setenv("RANK", "3")
+    monkeypatch.setenv("WORLD_SIZE", "4")
+    assert world_from_env().shard(torch.arange(10)).tolist() == [3, 7]
