@@ -118,3 +118,15 @@ def test_generate_speed_prints_json_and_one_dataset_per_seed(capsys):
     assert last_json(capsys) == out
     assert out["runs"][0]["frames"] == 2 * 5 and out["runs"][0]["frames_per_s"] > 0
     assert out["same_dataset_across_workers"] == {"point": True}
+
+
+def test_train_speed_prints_json(capsys):
+    out = load("train_speed").main(["--size", "quick", "--resolution", "28", "--frame", "28", "--depth", "1",
+                                    "--heads", "2", "--dim-head", "8", "--mlp-dim", "32", "--batch", "2",
+                                    "--steps", "1"])
+    assert last_json(capsys) == json.loads(json.dumps(out))
+    for key in ("samples_per_s", "reference_samples_per_s", "speedup_vs_reference", "peak_memory_bytes",
+                "reference_peak_memory_bytes"):
+        assert out[key] > 0, key
+    assert out["patches"] == 4 and out["size"] == "quick"
+    assert out["speedup_vs_reference"] == out["reference_seconds_per_step"] / out["seconds_per_step"]

@@ -1,0 +1,147 @@
+"""Training samples/s: our step (cached latents, no decoder) against a reference-style step.
+
+DINO-WM's reference training loop encodes every frame of every window with the frozen encoder
+in each step and trains its image decoder in the same step. Ours reads the frames' latents
+from the on-disk cache (encoded once) and trains the decoder, when asked for, afterwards on
+detached latents. This script times both on random data at the same model size:
+
+* **ours**: a batch of cached latents ``(B, H+1, P, E)`` -> the world model's teacher-forced
+  loss -> backward -> AdamW step (what ``Trainer`` does per step, with ``train.precision``);
+* **reference style**: the same batch as uint8 frames ``(B, H+1, S, S, 3)`` -> frozen encoder
+  forward (no grad) -> the same loss, plus :class:`~dinowm_rl.models.decoder.TransposedConvDecoder`
+  reconstructing every frame from its latent, both losses back-propagated in one step.
+
+Prints one JSON object on its last line with ``samples_per_s``, ``reference_samples_per_s``,
+``speedup_vs_reference``, ``peak_memory_bytes`` (ours: ru_maxrss on CPU read before the reference
+runs, torch.cuda.max_memory_allocated on CUDA) and ``reference_peak_memory_bytes``. The default
+is the paper's size (224 px frames, encoder input 196 px = 196 patches, depth 6, 16 heads x 64,
+MLP 2048, H = 3); ``--size quick`` is the quick preset's (64 px frames, 84 px = 36 patches).
+
+    python benchmarks/train_speed.py                         # paper size, CPU, fp32
+    python benchmarks/train_speed.py --size quick --steps 20
+    python benchmarks/train_speed.py --device cuda --precision bf16 --batch 32 --steps 50
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import sys
+import time
+from pathlib import Path
+
+import torch
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))  # plan_speed.py, also when imported by tests
+
+from dinowm_rl import DinoWorldModel, WorldModelConfig  # noqa: E402
+from dinowm_rl.encoders import make_encoder  # noqa: E402
+from dinowm_rl.models.decoder import TransposedConvDecoder, to_unit  # noqa: E402
+from dinowm_rl.runtime import malloc_tuned, reexec_with_tuned_malloc  # noqa: E402
+from plan_speed import peak_memory_bytes, sync  # noqa: E402
+
+#: model and frame sizes of the two presets (the paper's: REFERENCE.md section 4; quick: preset/quick.yaml)
+SIZES = {
+    "paper": {"resolution": 196, "frame": 224, "depth": 6, "heads": 16, "dim_head": 64, "mlp_dim": 2048, "history": 3},
+    "quick": {"resolution": 84, "frame": 64, "depth": 2, "heads": 4, "dim_head": 32, "mlp_dim": 256, "history": 3},
+}
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("--size", choices=sorted(SIZES), default="paper")
+    p.add_argument("--resolution", type=int, help="encoder input side (default: the size's)")
+    p.add_argument("--frame", type=int, help="rendered frame side the decoder reconstructs (default: the size's)")
+    for name in ("depth", "heads", "dim-head", "mlp-dim", "history"):
+        p.add_argument(f"--{name}", type=int, help="predictor option (default: the size's)")
+    p.add_argument("--batch", type=int, default=8, help="windows per step")
+    p.add_argument("--steps", type=int, default=3, help="timed steps of each (after one warm-up step)")
+    p.add_argument("--reference-steps", type=int, help="timed reference-style steps (default: --steps)")
+    p.add_argument("--precision", choices=("fp32", "bf16"), default="fp32", help="autocast of both steps' forward")
+    p.add_argument("--decoder-channels", type=int, default=64)
+    p.add_argument("--device", default="cpu")
+    p.add_argument("--threads", type=int, default=0, help="CPU threads (0: torch's default)")
+    p.add_argument("--no-reference", action="store_true", help="time our step only")
+    return p
+
+
+def resolved(args) -> dict:
+    size = dict(SIZES[args.size])
+    for key in ("resolution", "frame", "depth", "heads", "dim_head", "mlp_dim", "history"):
+        if getattr(args, key) is not None:
+            size[key] = getattr(args, key)
+    return size
+
+
+def time_steps(step, steps: int, device) -> float:
+    """Seconds per step over ``steps`` steps after one warm-up step."""
+    step()
+    sync(device)
+    t = time.perf_counter()
+    for _ in range(steps):
+        step()
+    sync(device)
+    return (time.perf_counter() - t) / steps
+
+
+def main(argv: list[str] | None = None) -> dict:
+    args = build_parser().parse_args(argv)
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    device = torch.device(args.device)
+    size = resolved(args)
+    torch.manual_seed(0)
+    encoder = make_encoder("dinov2_vits14", resolution=size["resolution"], weights="random").to(device).eval()
+    h, b, p, e = size["history"], args.batch, encoder.num_patches, encoder.emb_dim
+    cfg = WorldModelConfig(emb_dim=e, num_patches=p, history=h, action_dim=10, proprio_dim=4, depth=size["depth"],
+                           heads=size["heads"], dim_head=size["dim_head"], mlp_dim=size["mlp_dim"])
+    model = DinoWorldModel(cfg).to(device).train()
+    optimizer = torch.optim.AdamW(model.parameters(), lr=5e-5)
+    autocast = lambda: torch.autocast(device.type, dtype=torch.bfloat16, enabled=args.precision == "bf16")  # noqa: E731
+    latents = torch.randn(b, h + 1, p, e, device=device)
+    proprio = torch.randn(b, h + 1, 4, device=device)
+    action = torch.randn(b, h + 1, 10, device=device)
+
+    def ours():
+        with autocast():
+            loss = model.loss(latents, proprio, action)["loss"]
+        optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        optimizer.step()
+
+    seconds = time_steps(ours, args.steps, device)
+    result = {
+        "size": args.size, **size, "patches": p, "batch": b, "steps": args.steps, "precision": args.precision,
+        "device": str(device), "threads": torch.get_num_threads(), "torch": torch.__version__,
+        "processor": platform.processor(), "malloc_tuned": malloc_tuned(),
+        "seconds_per_step": seconds, "samples_per_s": b / seconds, "peak_memory_bytes": peak_memory_bytes(device),
+    }
+    if not args.no_reference:
+        decoder = TransposedConvDecoder(p, e, size["frame"], args.decoder_channels).to(device).train()
+        ref_optimizer = torch.optim.AdamW([*model.parameters(), *decoder.parameters()], lr=5e-5)
+        frames = torch.randint(0, 256, (b, h + 1, size["frame"], size["frame"], 3), dtype=torch.uint8, device=device)
+        if device.type == "cuda":
+            torch.cuda.reset_peak_memory_stats(device)
+
+        def reference():
+            with autocast():
+                with torch.no_grad():  # the frozen encoder, run on every frame of every window, every step
+                    z = encoder(frames.flatten(0, 1)).view(b, h + 1, p, e)
+                loss = model.loss(z, proprio, action)["loss"]
+                recon = decoder(z.flatten(0, 1))  # decoder trained in the same step
+                loss = loss + torch.mean((recon.float() - to_unit(frames.flatten(0, 1))) ** 2)
+            ref_optimizer.zero_grad(set_to_none=True)
+            loss.backward()
+            ref_optimizer.step()
+
+        ref_seconds = time_steps(reference, args.reference_steps or args.steps, device)
+        result.update({"reference_seconds_per_step": ref_seconds, "reference_samples_per_s": b / ref_seconds,
+                       "speedup_vs_reference": ref_seconds / seconds,
+                       "reference_peak_memory_bytes": peak_memory_bytes(device)})
+    print(json.dumps(result))
+    return result
+
+
+if __name__ == "__main__":
+    reexec_with_tuned_malloc()
+    main()
