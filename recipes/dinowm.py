@@ -29,7 +29,7 @@ from dinowm_rl.evaluation import plot_losses, write_episode_video
 from dinowm_rl.evaluation.setup import prepare_evaluation
 from dinowm_rl.evaluation.runner import run_oracle_protocol, score_start_states
 from dinowm_rl.runtime import malloc_tuned, reexec_with_tuned_malloc, resolve_precision
-from dinowm_rl.train.distributed import init_distributed, shutdown_distributed
+from dinowm_rl.train.distributed import World, init_distributed, shutdown_distributed
 
 log = logging.getLogger("dinowm")
 
@@ -82,26 +82,27 @@ def run(cfg: DictConfig) -> dict:
         world.barrier()
         splits = pipeline.split(settings, dataset.n_episodes)
         trainer = pipeline.train_world_model(settings, dataset, latents, splits, encoder, device, world)
-        if not world.is_main:  # rank 0 alone plots, trains the decoder and evaluates
-            log.warning("rank %d of %d: training done; rank 0 writes the outputs", world.rank, world.world_size)
-            shutdown_distributed()
-            return {}
-        plot_losses(out / "losses.png", trainer.epoch_log, trainer.step_losses)
-        if settings.decoder.name != "none":  # its own loop on detached latents, after the predictor
-            pipeline.train_frame_decoder(settings, dataset, latents, splits, device)
+        if world.is_main:  # rank 0 alone plots and trains the decoder
+            plot_losses(out / "losses.png", trainer.epoch_log, trainer.step_losses)
+            if settings.decoder.name != "none":  # its own loop on detached latents, after the predictor
+                pipeline.train_frame_decoder(settings, dataset, latents, splits, device)
+        world.barrier()  # the checkpoints (and decoder) are complete before anyone plans with them
         timings["train_s"] = time.time() - t
-    shutdown_distributed()
-    if not world.is_main:
-        return {}
 
     if "evaluate" not in stages:
         log.info("stages %s done; no evaluate stage, so %s is left as it was", settings.stages, out / "results.json")
+        shutdown_distributed()
         return {}
 
-    # 4. Plan with the saved world model, as a TorchRL env, on the fixed protocol.
+    # 4. Plan with the saved world model, as a TorchRL env, on the fixed protocol (under torchrun
+    #    every rank plans its share of the episode batches; rank 0 gathers them and writes).
     t = time.time()
-    pipeline.mark_stale(out, pipeline.EVAL_OUTPUTS)
-    results = evaluate(settings, encoder, device, out, dataset)
+    if world.is_main:
+        pipeline.mark_stale(out, pipeline.EVAL_OUTPUTS)
+    results = evaluate(settings, encoder, device, out, dataset, world)
+    shutdown_distributed()
+    if not world.is_main:
+        return {}
     timings["evaluate_s"] = time.time() - t
     results.update({"timings": timings, "device": str(device), "malloc_tuned": malloc_tuned(),
                     "wall_time_s": time.time() - t_start})
@@ -118,17 +119,18 @@ def run(cfg: DictConfig) -> dict:
     return results
 
 
-def evaluate(settings: RunConfig, encoder, device, out: Path, dataset=None) -> dict:
+def evaluate(settings: RunConfig, encoder, device, out: Path, dataset=None, world: World | None = None) -> dict:
     """Planner, random baseline and oracle on the same episodes; writes planning.gif, returns results.
 
-    ``dataset`` (replay goals) is opened here unless the caller already holds it."""
-    setup = prepare_evaluation(settings, encoder, device, dataset)
+    ``dataset`` (replay goals) is opened here unless the caller already holds it. Under torchrun
+    the planner and oracle episodes are shared among the ranks (the same rows as one process);
+    the random baseline (one generator over all episodes), video and results are rank 0's, and
+    only rank 0 gets the results (the others get an empty dict)."""
+    world = world if world is not None else World()
+    setup = prepare_evaluation(settings, encoder, device, dataset, world)
     ev, probe, episodes, payload, dataset = settings.eval, setup.probe, setup.episodes, setup.payload, setup.dataset
     with_decoder = settings.decoder.name != "none"
     planned = setup.run_planner(record=ev.video_episodes, imagine=with_decoder)
-    random = {"success_rate": float("nan"), "episodes": []}
-    if ev.random_baseline:
-        random = setup.run(setup.random_policy(), "random actions")
     oracle = {"success_rate": float("nan"), "episodes": []}
     # eval.oracle_episodes > 0: the simulator oracle (the costliest row on CPU) on the first N episodes only
     oracle_on = episodes[: ev.oracle_episodes] if ev.oracle_episodes else episodes
@@ -136,7 +138,14 @@ def evaluate(settings: RunConfig, encoder, device, out: Path, dataset=None) -> d
         oracle = run_oracle_protocol(lambda: pipeline.make_eval_env(settings), probe, oracle_on,
                                      min(setup.budget_tokens, setup.horizon) if ev.mode == "open_loop"
                                      else setup.budget_tokens, settings.env.frameskip,
-                                     pipeline.oracle_config(settings), progress=settings.progress)
+                                     pipeline.oracle_config(settings), progress=settings.progress and world.is_main,
+                                     world=world)
+    if not world.is_main:
+        return {}
+    setup.world = World()  # what follows runs on rank 0 alone
+    random = {"success_rate": float("nan"), "episodes": []}
+    if ev.random_baseline:
+        random = setup.run(setup.random_policy(), "random actions")
     if planned["frames"]:
         shown = planned["episodes"][: len(planned["frames"])]
         write_episode_video(out / "planning.gif", planned["frames"], [episodes[s["episode"]].goal_pixels for s in shown],

@@ -1,5 +1,6 @@
 """torchrun DDP on CPU (gloo, 2 processes, tiny sizes): the same parameters as one process with the
-same global batch and seed, one set of outputs, and resume after a stop between epochs."""
+same global batch and seed, one set of outputs, resume after a stop between epochs, and evaluation
+episodes shared among the ranks with the same rows as one process."""
 import json
 import os
 import subprocess
@@ -13,9 +14,9 @@ from dinowm_rl.train.distributed import World, world_from_env
 from helpers import TINY
 
 RECIPE = Path(__file__).resolve().parents[1] / "recipes" / "dinowm.py"
-#: dropout 0 (each rank draws its own masks), global batch 8 = 2 ranks x 4, four steps per epoch
-DDP_TINY = [*TINY, "model.dropout=0", "train.batch_size=8", "train.max_steps_per_epoch=4", "eval.oracle=false",
-            "eval.random_baseline=false"]
+#: dropout 0 (each rank draws its own masks), global batch 8 = 2 ranks x 4, four steps per epoch;
+#: one episode per planning batch, so that each rank plans one of the two
+DDP_TINY = [*TINY, "model.dropout=0", "train.batch_size=8", "train.max_steps_per_epoch=4", "eval.parallel=1"]
 #: the tolerance on every parameter: gloo sums the two ranks' gradients in another order than one
 #: process sums the batch, so parameters agree to float32 rounding (measured: 1.2e-7 after 8 steps;
 #: one epoch moves them by 2e-3)
@@ -51,6 +52,7 @@ def ddp_runs(tmp_path_factory):
     run(tmp, "ddp", "stages=[train,evaluate]", "train.epochs=2", "train.resume=true", ranks=2)
     run(tmp, "ddp_straight", "stages=[train]", "train.epochs=2", ranks=2)  # two epochs without a stop
     run(tmp, "single", "stages=[train]", "train.epochs=2")  # one process, same global batch
+    run(tmp, "single_eval", "stages=[evaluate]", f"eval.checkpoint={tmp}/ddp/checkpoints/last.pt")
     return tmp, after_one
 
 
@@ -80,6 +82,15 @@ def test_only_rank_zero_writes_outputs(ddp_runs):
     assert len(rows) == 8  # one row per global step of the two epochs, written by rank 0 alone
 
 
+def test_ranks_sharing_the_episodes_give_one_process_rows(ddp_runs):
+    tmp, _ = ddp_runs
+    shared = json.loads((tmp / "ddp" / "results.json").read_text())
+    alone = json.loads((tmp / "single_eval" / "results.json").read_text())
+    for key in ("episodes", "oracle_episodes", "random_episodes", "success_rate", "oracle_success_rate"):
+        assert shared[key] == alone[key], key
+    assert [e["episode"] for e in shared["episodes"]] == [0, 1]
+
+
 def test_world_without_torchrun_is_one_process(monkeypatch):
     for key in ("RANK", "WORLD_SIZE", "LOCAL_RANK"):
         monkeypatch.delenv(key, raising=False)
@@ -89,3 +100,26 @@ def test_world_without_torchrun_is_one_process(monkeypatch):
     monkeypatch.setenv("RANK", "3")
     monkeypatch.setenv("WORLD_SIZE", "4")
     assert world_from_env().shard(torch.arange(10)).tolist() == [3, 7]
+
+
+class _OneOfTwo(World):
+    """Rank 1 of 2 whose gather returns only its own part (what it computed, before merging)."""
+
+    def gather(self, obj):
+        return [obj]
+
+
+def test_each_rank_plans_only_its_share_of_the_episodes():
+    from dinowm_rl.envs import make_env
+    from dinowm_rl.evaluation.protocol import random_goal_episodes
+    from dinowm_rl.evaluation.runner import run_oracle_protocol
+    from dinowm_rl.planners.oracle import OracleConfig
+
+    def point():
+        return make_env("point", render_size=8)
+
+    episodes = random_goal_episodes(point(), 5, seed=0)
+    rows = run_oracle_protocol(point, point(), episodes, budget_tokens=1, frameskip=2,
+                               config=OracleConfig(horizon=1, num_candidates=4, top_k=2, optim_steps=1, seed=0),
+                               progress=False, world=_OneOfTwo(rank=1, world_size=2))
+    assert [r["episode"] for r in rows["episodes"]] == [episodes[1].index, episodes[3].index]

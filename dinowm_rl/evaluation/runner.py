@@ -11,23 +11,29 @@ from tqdm.auto import tqdm
 
 from dinowm_rl.evaluation.closed_loop import MPCController
 from dinowm_rl.evaluation.protocol import EvalEpisode
+from dinowm_rl.train.distributed import World
 
 log = logging.getLogger(__name__)
 
 
 def run_protocol(mpc: MPCController, make_envs, scorer, episodes: list[EvalEpisode], budget_tokens: int, policy,
                  parallel: int, seed: int, record: int = 0, desc: str = "plan", actions_per_plan: int = 1,
-                 progress: bool = True, imagine: bool = False) -> dict:
+                 progress: bool = True, imagine: bool = False, world: World | None = None) -> dict:
     """Run ``policy`` on every episode; return per-episode scores and recorded frames.
 
     ``make_envs(n)`` builds a batch of ``n`` real envs (a TorchRL ``SerialEnv`` or ``ParallelEnv``);
     ``scorer`` is one env whose ``score`` judges success. ``record`` episodes (the first ones)
     keep every frame for the video (and, with ``imagine``, the model's prediction of every token).
+    Under torchrun (``world`` of several ranks) rank ``r`` plans the batches ``r, r + N, ...``,
+    each seeded as in one process, and every rank returns all ranks' episodes in episode order:
+    the same scores as one process.
     """
+    world = world if world is not None else World()
     scores, frames, imagined = [], [], []
     batches: dict[int, object] = {}  # one batch of real envs per chunk size
     t0 = time.time()
-    for start in tqdm(range(0, len(episodes), parallel), desc=desc, unit="batch", disable=not progress):
+    starts_owned = world.shard(torch.arange(0, len(episodes), parallel)).tolist()
+    for start in tqdm(starts_owned, desc=desc, unit="batch", disable=not progress):
         chunk = episodes[start : start + parallel]
         torch.manual_seed(seed * 7919 + start)  # planner sampling is reproducible per batch
         if len(chunk) not in batches:
@@ -44,13 +50,28 @@ def run_protocol(mpc: MPCController, make_envs, scorer, episodes: list[EvalEpiso
                 row["final_latent_distance"] = rollout.final_latent_distance[i]
             scores.append(row)
             if rollout.frames and ep.index < record:
-                frames.append(rollout.frames[i])
+                frames.append((ep.index, rollout.frames[i]))
                 if rollout.imagined:
-                    imagined.append(rollout.imagined[i])
+                    imagined.append((ep.index, rollout.imagined[i]))
     for envs in batches.values():
         envs.close()
+    scores, frames, imagined = _gathered(world, scores, frames, imagined)
     elapsed = time.time() - t0
-    return {**summarize(scores), "episodes": scores, "frames": frames, "imagined": imagined, "seconds": elapsed}
+    return {**summarize(scores), "episodes": scores, "frames": [f for _, f in frames],
+            "imagined": [m for _, m in imagined], "seconds": elapsed}
+
+
+def _gathered(world: World, *lists: list) -> tuple[list, ...]:
+    """Each list merged over ranks (unchanged in one process), in episode order: score rows by
+    their ``episode``, ``(episode, item)`` pairs by their first element."""
+    if not world.distributed:
+        return lists
+    parts = world.gather(lists)
+    merged = []
+    for i, first in enumerate(lists):
+        rows = [row for part in parts for row in part[i]]
+        merged.append(sorted(rows, key=lambda r: r["episode"] if isinstance(r, dict) else r[0]))
+    return tuple(merged)
 
 
 def episode_goals(chunk: list[EvalEpisode]) -> TensorDict:
@@ -68,19 +89,23 @@ def episode_starts(chunk: list[EvalEpisode]) -> torch.Tensor:
 
 
 def run_oracle_protocol(make_env, scorer, episodes: list[EvalEpisode], budget_tokens: int, frameskip: int,
-                        config, progress: bool = True) -> dict:
+                        config, progress: bool = True, world: World | None = None) -> dict:
     """The ORACLE row (uses simulator state): CEM planned in the real simulator
     (:func:`~dinowm_rl.planners.oracle.run_oracle_episode`) on the same episodes and budget,
     scored by ``scorer`` as every other row. An upper bound on what a perfect world model could
-    reach with this search, never a result of the method."""
+    reach with this search, never a result of the method. Every episode's search is seeded
+    alike, so under torchrun each rank takes every ``N``-th episode and the rows are the same."""
     from dinowm_rl.planners.oracle import run_oracle_episode
 
+    world = world if world is not None else World()
     scores = []
     t0 = time.time()
-    for ep in tqdm(episodes, desc="oracle (simulator state)", unit="ep", disable=not progress):
+    mine = [episodes[i] for i in world.shard(torch.arange(len(episodes))).tolist()]
+    for ep in tqdm(mine, desc="oracle (simulator state)", unit="ep", disable=not progress):
         final = run_oracle_episode(make_env, ep.start_state, ep.goal_state, budget_tokens, frameskip, config)
         verdict = scorer.score(ep.goal_state, final)
         scores.append({"episode": ep.index, **{k: (bool(v) if k == "success" else float(v)) for k, v in verdict.items()}})
+    (scores,) = _gathered(world, scores)
     return {**summarize(scores), "episodes": scores, "seconds": time.time() - t0,
             "uses_simulator_state": True}
 

@@ -5,7 +5,7 @@ both start from :func:`prepare_evaluation`, so they plan on the same episodes wi
 from __future__ import annotations
 
 import logging
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
 
@@ -19,6 +19,7 @@ from dinowm_rl.evaluation.protocol import EvalEpisode, draw_eval_episodes
 from dinowm_rl.evaluation.runner import run_protocol
 from dinowm_rl.planners import make_planner
 from dinowm_rl.planners.registry import PLANNERS
+from dinowm_rl.train.distributed import World
 
 log = logging.getLogger(__name__)
 
@@ -40,6 +41,7 @@ class EvalSetup:
     budget_tokens: int
     actions_per_plan: int
     make_envs: Callable[[int], object]  # n -> a batch of n real envs
+    world: World = field(default_factory=World)  # torchrun: the ranks sharing the episode batches
 
     @property
     def horizon(self) -> int:
@@ -66,8 +68,8 @@ class EvalSetup:
         ev = self.settings.eval
         return run_protocol(self.controller(model_env), self.make_envs, self.probe, self.episodes,
                             self.budget_tokens, policy, parallel=ev.parallel, seed=ev.seed, record=record,
-                            desc=desc, actions_per_plan=self.actions_per_plan, progress=self.settings.progress,
-                            imagine=imagine)
+                            desc=desc, actions_per_plan=self.actions_per_plan,
+                            progress=self.settings.progress and self.world.is_main, imagine=imagine, world=self.world)
 
     def random_policy(self) -> RandomActionPolicy:
         """Random tokens from the planner's prior, seeded by ``eval.seed``."""
@@ -93,10 +95,11 @@ def simulator_env(settings: RunConfig, payload: dict):
                              planning_cost=settings.eval.planning_cost)
 
 
-def prepare_evaluation(settings: RunConfig, encoder, device, dataset=None) -> EvalSetup:
+def prepare_evaluation(settings: RunConfig, encoder, device, dataset=None, world: World | None = None) -> EvalSetup:
     """Load the checkpoint, build the model env and planner, and draw the fixed episodes.
 
-    ``dataset`` (replay goals) is opened here unless the caller already holds it."""
+    ``dataset`` (replay goals) is opened here unless the caller already holds it. Under torchrun
+    every rank draws the same episodes and plans its share of the batches (``world``)."""
     ckpt = pipeline.checkpoint_path(settings)
     model, payload = pipeline.load_world_model(ckpt, device, encoder=encoder)
     ev = settings.eval
@@ -123,4 +126,5 @@ def prepare_evaluation(settings: RunConfig, encoder, device, dataset=None) -> Ev
                      model_env=model_env, planning_env=planning_env, planner=planner, episodes=episodes, dataset=dataset,
                      budget_tokens=ev.budget // settings.env.frameskip,
                      actions_per_plan=ev.actions_per_plan if ev.mode == "mpc" else horizon,  # open loop: the whole plan
-                     make_envs=lambda n: pipeline.make_eval_envs(settings, n))
+                     make_envs=lambda n: pipeline.make_eval_envs(settings, n),
+                     world=world if world is not None else World())
