@@ -269,10 +269,13 @@ def build_encoder(cfg: RunConfig, device: torch.device | str = "cpu") -> FrozenE
     return encoder.to(device)
 
 
-def encode(cfg: RunConfig, dataset: TrajectoryDataset, encoder: FrozenEncoder):
-    """Build the on-disk latent cache and return it (checked), or None when ``encoder.cache=false``."""
+def encode(cfg: RunConfig, dataset: TrajectoryDataset, encoder: FrozenEncoder, world: World | None = None):
+    """Build the on-disk latent cache and return it (checked), or None when ``encoder.cache=false``.
+    Under torchrun every rank calls it and encodes its share of the frames."""
+    world = world if world is not None else World()
     if cfg.encoder.cache:
-        return build_latent_cache(dataset, encoder, batch_size=cfg.encoder.batch_size, progress=cfg.progress)
+        return build_latent_cache(dataset, encoder, batch_size=cfg.encoder.batch_size,
+                                  progress=cfg.progress and world.is_main, world=world)
     log.info("encoder.cache=false: frames are encoded on the fly while training; nothing to encode")
     return None
 

@@ -39,7 +39,7 @@ def run(cfg: DictConfig) -> dict:
     t_start = time.time()
     logging.getLogger("torchrl").setLevel(logging.WARNING)  # its per-storage INFO lines drown the progress bars
     settings = validate_config(cfg)  # types, ranges, unknown keys
-    # torchrun: join the process group; rank 0 generates, encodes, writes and evaluates, all ranks train
+    # torchrun: join the process group; rank 0 generates and writes, all ranks encode, train and plan a share
     world, device = init_distributed(resolve_device(settings.device))
     if not world.is_main:
         logging.getLogger().setLevel(logging.WARNING)  # one readable log: rank 0's
@@ -66,11 +66,10 @@ def run(cfg: DictConfig) -> dict:
 
     # 2. Every frame encoded once into an on-disk latent cache, tied to its dataset.
     latents = None
-    if "encode" in stages and world.is_main:
+    if "encode" in stages:  # under torchrun each rank encodes its share of the frames
         t = time.time()
-        latents = pipeline.encode(settings, dataset, encoder)
+        latents = pipeline.encode(settings, dataset, encoder, world)
         timings["encode_s"] = time.time() - t
-    world.barrier()
 
     # 3. Predictor trained by teacher forcing on latent windows.
     if "train" in stages:

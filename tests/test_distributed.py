@@ -11,7 +11,7 @@ import pytest
 import torch
 
 from dinowm_rl.train.distributed import World, world_from_env
-from helpers import TINY
+from helpers import TINY, tiny_settings
 
 RECIPE = Path(__file__).resolve().parents[1] / "recipes" / "dinowm.py"
 #: dropout 0 (each rank draws its own masks), global batch 8 = 2 ranks x 4, four steps per epoch;
@@ -89,6 +89,25 @@ def test_ranks_sharing_the_episodes_give_one_process_rows(ddp_runs):
     for key in ("episodes", "oracle_episodes", "random_episodes", "success_rate", "oracle_success_rate"):
         assert shared[key] == alone[key], key
     assert [e["episode"] for e in shared["episodes"]] == [0, 1]
+
+
+def test_ranks_encode_their_shares_of_the_latent_cache(ddp_runs):
+    """Rank 0 encodes batches 0, 2, 4 and rank 1 batches 1, 3, 5 (32 frames each): every row equals
+    the encoder's output in this process."""
+    from dinowm_rl import pipeline
+    from dinowm_rl.data import TrajectoryDataset
+    from dinowm_rl.data.latent_cache import open_latent_cache
+
+    tmp, _ = ddp_runs
+    settings = tiny_settings(tmp)  # data.dir = tmp/data, the encoder of every run above
+    encoder = pipeline.build_encoder(settings, "cpu")
+    dataset = TrajectoryDataset(tmp / "data")
+    cache = open_latent_cache(dataset, encoder)
+    rows = torch.tensor([0, 31, 32, 63, 70, len(dataset) - 1])  # encoded by rank 0, 0, 1, 1, 0, 1
+    with torch.no_grad():
+        expected = encoder(dataset.pixels[rows]).float()
+    assert torch.allclose(cache[rows], expected, atol=2e-2, rtol=1e-2)
+    assert bool((cache[rows].abs().amax(dim=(1, 2)) > 0).all())
 
 
 def test_world_without_torchrun_is_one_process(monkeypatch):

@@ -22,6 +22,7 @@ from dinowm_rl.data.atomic import (COMPLETE_MARKER, content_digest, folder_lock,
 from dinowm_rl.data.dataset import TrajectoryDataset
 from dinowm_rl.encoders.base import FrozenEncoder
 from dinowm_rl.errors import DataError, StaleLatentsError
+from dinowm_rl.train.distributed import World
 
 log = logging.getLogger(__name__)
 LATENTS_FILE = "latents.memmap"
@@ -102,34 +103,64 @@ def open_latent_cache(dataset: TrajectoryDataset, encoder: FrozenEncoder) -> Lat
 
 @torch.no_grad()
 def build_latent_cache(
-    dataset: TrajectoryDataset, encoder: FrozenEncoder, batch_size: int = 64, progress: bool = True
+    dataset: TrajectoryDataset, encoder: FrozenEncoder, batch_size: int = 64, progress: bool = True,
+    world: World | None = None,
 ) -> LatentCache:
     """Encode every frame of ``dataset`` with ``encoder`` unless a valid cache already exists.
 
     A cache that does not match its dataset is rebuilt; encoding holds a lock beside the cache.
+    Under torchrun every rank must call it: rank 0 takes the lock, decides and stages the file,
+    each rank encodes every ``N``-th batch of frames into it, and rank 0 seals it.
     """
+    world = world if world is not None else World()
     path = cache_path(dataset, encoder)
+    if not world.is_main:
+        staged = world.gather(None)[0]  # rank 0's staging folder, or None when the cache is reused
+        if staged is not None:
+            _encode_share(Path(staged), dataset, encoder, batch_size, False, world)
+            world.barrier()  # this rank's share is on disk
+        world.barrier()  # rank 0 sealed (or reused) the cache
+        return LatentCache(path, dataset)
     with folder_lock(path, "latent encoding"):
         if read_complete_marker(path) is not None and owner_kind(path) == LATENTS_KIND:
             try:
                 cache = LatentCache(path, dataset)
                 log.info("reusing latent cache %s", path)
+                world.gather(None)
+                world.barrier()
                 return cache
             except DataError as err:
                 log.warning("rebuilding the latent cache: %s", err)
-        _encode_into(path, dataset, encoder, batch_size, progress)
+        _encode_into(path, dataset, encoder, batch_size, progress, world)
+    world.barrier()
     return LatentCache(path, dataset)
 
 
-def _encode_into(path: Path, dataset: TrajectoryDataset, encoder: FrozenEncoder, batch_size: int, progress: bool):
+def _encode_share(tmp: Path, dataset: TrajectoryDataset, encoder: FrozenEncoder, batch_size: int, progress: bool,
+                  world: World, out: MemoryMappedTensor | None = None) -> None:
+    """Encode this rank's batches (every ``N``-th, from ``rank``) into ``tmp``'s latents file."""
+    n = len(dataset)
+    shape = (n, encoder.num_patches, encoder.emb_dim)
+    if out is None:
+        out = MemoryMappedTensor.from_filename(tmp / LATENTS_FILE, dtype=torch.float16, shape=torch.Size(shape),
+                                               mode="r+")
+    starts = world.shard(torch.arange(0, n, batch_size)).tolist()
+    for i in tqdm(starts, desc=f"encode {encoder.info.name}", disable=not progress, unit="batch"):
+        frames = dataset.pixels[i : i + batch_size]
+        out[i : i + frames.shape[0]] = encoder(frames).to(torch.float16)
+    del out  # flushed to the file
+
+
+def _encode_into(path: Path, dataset: TrajectoryDataset, encoder: FrozenEncoder, batch_size: int, progress: bool,
+                 world: World):
     n = len(dataset)
     shape = (n, encoder.num_patches, encoder.emb_dim)
     with staged_directory(path, LATENTS_KIND, "data.dir") as tmp:
         out = MemoryMappedTensor.empty(shape, dtype=torch.float16, filename=tmp / LATENTS_FILE)
-        for i in tqdm(range(0, n, batch_size), desc=f"encode {encoder.info.name}", disable=not progress, unit="batch"):
-            frames = dataset.pixels[i : i + batch_size]
-            out[i : i + frames.shape[0]] = encoder(frames).to(torch.float16)
+        world.gather(str(tmp))  # the other ranks open the staged file and encode their shares
+        _encode_share(tmp, dataset, encoder, batch_size, progress, world, out=out)
         del out
+        world.barrier()  # every share is on disk
         info = encoder.info
         write_json_atomic(
             tmp / COMPLETE_MARKER,
