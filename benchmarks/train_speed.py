@@ -11,6 +11,8 @@ detached latents. This script times both on random data at the same model size:
   forward (no grad) -> the same loss, plus :class:`~dinowm_rl.models.decoder.TransposedConvDecoder`
   reconstructing every frame from its latent, both losses back-propagated in one step.
 
+The two steps alternate (one of each per round, ``--steps`` rounds after a warm-up step of each)
+and each figure is the median of its rounds, so a change of machine load hits both alike.
 Prints one JSON object on its last line with ``samples_per_s``, ``reference_samples_per_s``,
 ``speedup_vs_reference``, ``peak_memory_bytes`` (ours: ru_maxrss on CPU read before the reference
 runs, torch.cuda.max_memory_allocated on CUDA) and ``reference_peak_memory_bytes``. The default
@@ -55,8 +57,7 @@ def build_parser() -> argparse.ArgumentParser:
     for name in ("depth", "heads", "dim-head", "mlp-dim", "history"):
         p.add_argument(f"--{name}", type=int, help="predictor option (default: the size's)")
     p.add_argument("--batch", type=int, default=8, help="windows per step")
-    p.add_argument("--steps", type=int, default=3, help="timed steps of each (after one warm-up step)")
-    p.add_argument("--reference-steps", type=int, help="timed reference-style steps (default: --steps)")
+    p.add_argument("--steps", type=int, default=3, help="timed steps of each, alternating (after one warm-up step each)")
     p.add_argument("--precision", choices=("fp32", "bf16"), default="fp32", help="autocast of both steps' forward")
     p.add_argument("--decoder-channels", type=int, default=64)
     p.add_argument("--device", default="cpu")
@@ -73,15 +74,18 @@ def resolved(args) -> dict:
     return size
 
 
-def time_steps(step, steps: int, device) -> float:
-    """Seconds per step over ``steps`` steps after one warm-up step."""
-    step()
+def timed_step(step, device) -> float:
     sync(device)
     t = time.perf_counter()
-    for _ in range(steps):
-        step()
+    step()
     sync(device)
-    return (time.perf_counter() - t) / steps
+    return time.perf_counter() - t
+
+
+def median(values: list[float]) -> float:
+    ordered = sorted(values)
+    mid = len(ordered) // 2
+    return ordered[mid] if len(ordered) % 2 else (ordered[mid - 1] + ordered[mid]) / 2
 
 
 def main(argv: list[str] | None = None) -> dict:
@@ -109,13 +113,15 @@ def main(argv: list[str] | None = None) -> dict:
         loss.backward()
         optimizer.step()
 
-    seconds = time_steps(ours, args.steps, device)
+    ours()  # warm-up
+    ours_times = [timed_step(ours, device)] if args.no_reference else []
     result = {
         "size": args.size, **size, "patches": p, "batch": b, "steps": args.steps, "precision": args.precision,
         "device": str(device), "threads": torch.get_num_threads(), "torch": torch.__version__,
         "processor": platform.processor(), "malloc_tuned": malloc_tuned(),
-        "seconds_per_step": seconds, "samples_per_s": b / seconds, "peak_memory_bytes": peak_memory_bytes(device),
+        "peak_memory_bytes": peak_memory_bytes(device),
     }
+    reference_times = []
     if not args.no_reference:
         decoder = TransposedConvDecoder(p, e, size["frame"], args.decoder_channels).to(device).train()
         ref_optimizer = torch.optim.AdamW([*model.parameters(), *decoder.parameters()], lr=5e-5)
@@ -134,10 +140,20 @@ def main(argv: list[str] | None = None) -> dict:
             loss.backward()
             ref_optimizer.step()
 
-        ref_seconds = time_steps(reference, args.reference_steps or args.steps, device)
+        reference()  # warm-up
+        result["reference_peak_memory_bytes"] = peak_memory_bytes(device)
+        # alternate the two, one step each per round, so that a change of load hits both alike
+        for _ in range(args.steps):
+            ours_times.append(timed_step(ours, device))
+            reference_times.append(timed_step(reference, device))
+    else:
+        ours_times += [timed_step(ours, device) for _ in range(args.steps - 1)]
+    seconds = median(ours_times)
+    result.update({"seconds_per_step": seconds, "samples_per_s": b / seconds, "step_seconds": ours_times})
+    if reference_times:
+        ref_seconds = median(reference_times)
         result.update({"reference_seconds_per_step": ref_seconds, "reference_samples_per_s": b / ref_seconds,
-                       "speedup_vs_reference": ref_seconds / seconds,
-                       "reference_peak_memory_bytes": peak_memory_bytes(device)})
+                       "speedup_vs_reference": ref_seconds / seconds, "reference_step_seconds": reference_times})
     print(json.dumps(result))
     return result
 
