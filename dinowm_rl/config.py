@@ -212,8 +212,22 @@ class DecoderConfig(Checked):
     epochs: int = field(default=3, metadata=POSITIVE)  # passes over the training frames (its own loop)
     batch_size: int = field(default=64, metadata=POSITIVE)
     lr: float = field(default=3e-4, metadata=POSITIVE)  # Adam
+    # train in the predictor's steps on the same windows (decoding true and predicted latents), not in a loop of
+    # its own afterwards; decoder.epochs is then train.epochs
+    joint: bool = False
+    # with joint: let the decoder's loss on *predicted* latents reach the predictor (the paper's Table 6 ablation);
+    # false detaches them, so the predictor trains exactly as without a decoder
+    loss_into_predictor: bool = False
     trajectories: int = field(default=4, metadata=POSITIVE)  # validation trajectories in imagination.png
     steps: int = field(default=5, metadata=POSITIVE)  # tokens imagined open loop per trajectory
+
+    def check(self) -> None:
+        if self.loss_into_predictor and not self.joint:
+            raise ConfigError("config key 'decoder.loss_into_predictor' needs decoder.joint=true: only a decoder "
+                              "trained in the predictor's steps can send its loss into the predictor.")
+        if (self.joint or self.loss_into_predictor) and self.name == "none":
+            raise ConfigError("config keys 'decoder.joint' / 'decoder.loss_into_predictor' need a decoder; "
+                              "set decoder=transposed_conv.")
 
 
 @dataclass

@@ -15,7 +15,7 @@ from pathlib import Path
 
 import torch
 
-from dinowm_rl.config import RunConfig, build_section, check_entry_options
+from dinowm_rl.config import DecoderConfig, RunConfig, build_section, check_entry_options
 from dinowm_rl.data import (DatasetSpec, FrameskipWindows, Normalizer, TrajectoryDataset, build_latent_cache,
                             generate_dataset, split_episodes)
 from dinowm_rl.data.atomic import check_replaceable, mark_owned
@@ -151,7 +151,7 @@ MODEL_KEYS = ("model", "model_options", "env.name", "env.frameskip", "encoder.na
               "encoder.resolution", "encoder.mean", "encoder.std", "encoder_options")
 #: resuming also continues the same data and batch order
 RESUME_KEYS = MODEL_KEYS + ("env_options", "seed", "data.n_episodes", "data.steps", "data.val_fraction", "env.render_size",
-                            "train.batch_size", "train.max_steps_per_epoch")
+                            "train.batch_size", "train.max_steps_per_epoch", "decoder.joint", "decoder.loss_into_predictor")
 
 
 def _lookup(tree: dict, dotted: str):
@@ -180,16 +180,19 @@ def _user_key(key: str) -> str:
 
 
 def _option_defaults(saved: dict) -> dict:
-    """``{"model_options.<key>": default}`` of the checkpoint's model entry's options dataclass.
+    """``{"model_options.<key>": default}`` of the checkpoint's model entry's options dataclass,
+    and ``{"decoder.<key>": default}`` of the decoder section.
 
-    An option added to a model after a checkpoint was written is absent from that checkpoint; its
-    default is, by the rule every new option follows, the behaviour the checkpoint was trained with."""
+    An option added after a checkpoint was written is absent from that checkpoint; its default
+    is, by the rule every new option follows, the behaviour the checkpoint was trained with."""
+    decoder = {f"decoder.{f.name}": f.default for f in dataclasses.fields(DecoderConfig)
+               if f.default is not dataclasses.MISSING}
     try:
         entry = MODELS.get(saved.get("model", {}).get("name", "dinowm"))
     except UnknownNameError:  # an unknown model name is reported by the comparison itself
-        return {}
-    return {f"model_options.{f.name}": f.default for f in dataclasses.fields(entry.options)
-            if f.default is not dataclasses.MISSING}
+        return decoder
+    return {**decoder, **{f"model_options.{f.name}": f.default for f in dataclasses.fields(entry.options)
+                          if f.default is not dataclasses.MISSING}}
 
 
 def check_checkpoint_matches(path: Path, cfg: RunConfig, for_resume: bool) -> dict:
@@ -330,9 +333,12 @@ def train_world_model(cfg: RunConfig, dataset: TrajectoryDataset, latents, split
         torch.manual_seed(cfg.seed + 1_000_003 * world.rank)  # each rank its own dropout stream
     h, fs = cfg.model.history, cfg.env.frameskip
 
+    joint = joint_decoder(cfg, entry, model, latents, dataset)  # decoder.joint=true: trained in these steps
+
     def batcher(episodes):
         windows = FrameskipWindows(dataset.episode_starts, dataset.episode_len, episodes, h, fs)
-        return WindowBatcher(windows, frames, dataset.actions, dataset.proprio, action_norm, proprio_norm, device)
+        return WindowBatcher(windows, frames, dataset.actions, dataset.proprio, action_norm, proprio_norm, device,
+                             pixels=dataset.pixels if joint else None)
 
     extra = {
         "config": dataclasses.asdict(cfg),
@@ -346,12 +352,54 @@ def train_world_model(cfg: RunConfig, dataset: TrajectoryDataset, latents, split
     trainer = Trainer(model, entry, batcher(splits.train_episodes), batcher(splits.val_episodes), cfg.train,
                       seed=cfg.seed, device=str(device), checkpoint_dir=Path(cfg.out_dir) / "checkpoints",
                       extra=extra, progress=cfg.progress and world.is_main,
-                      logger=make_logger(cfg) if world.is_main else None, world=world)
+                      logger=make_logger(cfg) if world.is_main else None, world=world,
+                      **(joint or {}))
     trainer.fit(resume=cfg.train.resume)
     state = trainer.state()  # a collective under torchrun: every rank calls it
     if world.is_main:
         export_safetensors(trainer.dir, state)
+        if joint:
+            save_joint_decoder(cfg, trainer, latents, dataset, splits, device)
     return trainer
+
+
+def joint_decoder(cfg: RunConfig, entry, model, latents, dataset: TrajectoryDataset) -> dict | None:
+    """``decoder.joint=true``: the Trainer's options that train the decoder in the predictor's
+    steps (:class:`~dinowm_rl.models.decoder.JointDecoderLoss`); None otherwise. The decoder is
+    initialised from ``seed + 1`` inside a forked RNG, so the predictor's stream is untouched."""
+    d = cfg.decoder
+    if d.name == "none" or not d.joint:
+        return None
+    from dinowm_rl.models.decoder import JointDecoderLoss, TransposedConvDecoder
+
+    if latents is None:
+        raise ConfigError(f"decoder={d.name} decodes frame latents; model={cfg.model.name} trains on pixels.")
+    with torch.random.fork_rng(devices=[]):
+        torch.manual_seed(cfg.seed + 1)
+        decoder = TransposedConvDecoder(latents.shape[1], latents.shape[2], int(dataset.pixels.shape[1]), d.channels)
+    return {"loss_module": JointDecoderLoss(entry, model, decoder, into_predictor=d.loss_into_predictor),
+            "extra_modules": {"decoder": decoder},
+            "extra_groups": [{"params": list(decoder.parameters()), "lr": d.lr, "weight_decay": 0.0}]}
+
+
+def save_joint_decoder(cfg: RunConfig, trainer: Trainer, latents, dataset: TrajectoryDataset, splits: Splits,
+                       device) -> None:
+    """decoder.pt of a jointly trained decoder, in the format of :func:`train_frame_decoder`."""
+    from dinowm_rl.models.decoder import reconstruction_metrics
+    from dinowm_rl.train.checkpoint import save_checkpoint
+
+    decoder = trainer.extra_modules["decoder"].eval()
+    rows = (dataset.episode_starts[splits.val_episodes][:, None] + torch.arange(dataset.episode_len)).reshape(-1)
+    report = {"joint": True, "loss_into_predictor": cfg.decoder.loss_into_predictor,
+              "epochs": [{"epoch": e["epoch"], "val_decoder_loss": e.get("val_decoder_loss"),
+                          "val_world_model_loss": e.get("val_world_model_loss")} for e in trainer.epoch_log],
+              "val_reconstruction": reconstruction_metrics(decoder, latents, dataset.pixels, rows, device)}
+    save_checkpoint(Path(cfg.out_dir) / "checkpoints" / DECODER_FILE,
+                    {"config": dataclasses.asdict(cfg.decoder), "num_patches": latents.shape[1],
+                     "emb_dim": latents.shape[2], "frame_size": int(dataset.pixels.shape[1]),
+                     "model": decoder.state_dict(), "report": report})
+    log.info("decoder (trained with the predictor, loss %s the predictor): validation reconstruction SSIM %.3f",
+             "into" if cfg.decoder.loss_into_predictor else "kept out of", report["val_reconstruction"]["ssim"])
 
 
 def make_logger(cfg: RunConfig):

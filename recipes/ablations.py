@@ -2,19 +2,20 @@
 
     python recipes/ablations.py ablation=mask env=pusht          # Table 7: causal mask on/off x H in {1, 2, 3}
     python recipes/ablations.py ablation=data_scale env=pusht    # Table 5: dataset sizes, with image metrics
+    python recipes/ablations.py ablation=decoder_loss env=pusht  # Table 6: decoder loss into the predictor or not
     python recipes/ablations.py ablation=mask env=wall --histories 1,2
 
 Each row is a normal run of ``recipes/dinowm.py`` (``run()``) in ``<out_dir>/<row>/`` with the
 row's overrides on top of the command line's, and everything else the same: the evaluation
-episodes (``eval.seed``), budget and planner. ``mask`` rows share one dataset (``data.dir``);
-``data_scale`` rows each generate their own, with ``decoder=transposed_conv`` so that the table
-has SSIM and PSNR of decoded open-loop predictions. A row whose checkpoint exists is
+episodes (``eval.seed``), budget and planner. ``mask`` and ``decoder_loss`` rows share one
+dataset (``data.dir``); ``data_scale`` rows each generate their own, with ``decoder=transposed_conv``
+so that the table has SSIM and PSNR of decoded open-loop predictions. ``decoder_loss`` rows train
+the decoder in the predictor's steps (``decoder.joint=true``) with its loss on the predicted
+latents kept out of the predictor (detached) or flowing into it
+(``decoder.loss_into_predictor=true``), with SSIM and PSNR too. A row whose checkpoint exists is
 re-planned, not retrained. The simulator oracle does not depend on the row, so only the first
 row runs it. Every table gives each success rate with its episode count and Wilson 95 %
 interval, so a difference can be told from episode noise.
-
-``ablation=decoder_loss`` (Table 6, the decoder's loss propagated into the predictor) is not
-available yet: the decoder trains only on detached latents. It is refused with that reason.
 """
 from __future__ import annotations
 
@@ -54,14 +55,18 @@ def data_scale_rows(sizes: list[int], data_dir: str) -> list[tuple[str, dict, li
                                           "decoder=transposed_conv"]) for n in sizes]
 
 
+def decoder_loss_rows() -> list[tuple[str, dict, list[str]]]:
+    """Table 6: a decoder trained with the predictor, its loss kept out of the predictor or not."""
+    return [(f"decoder-loss-{'into' if into else 'kept-out-of'}-predictor", {"loss_into_predictor": into},
+             ["decoder=transposed_conv", "decoder.joint=true", f"decoder.loss_into_predictor={str(into).lower()}"])
+            for into in (False, True)]
+
+
 def run(ablation: str, overrides: list[str] = (), histories: list[int] = (1, 2, 3),
         sizes: list[int] | None = None) -> list[dict]:
     """Run every row of ``ablation``; returns the table rows (also written to out_dir)."""
     if ablation not in ABLATIONS:
         raise ConfigError(f"ablation={ablation!r} is not one of {', '.join(ABLATIONS)}.")
-    if ablation == "decoder_loss":
-        raise ConfigError("ablation=decoder_loss is not available yet: the decoder trains only on detached latents, "
-                          "so its loss never reaches the predictor. Run ablation=mask or ablation=data_scale.")
     logging.getLogger("torchrl").setLevel(logging.WARNING)
     overrides = list(overrides)
     if not any(o.startswith("out_dir=") for o in overrides):
@@ -69,6 +74,8 @@ def run(ablation: str, overrides: list[str] = (), histories: list[int] = (1, 2, 
     settings = validate_config(compose_config(overrides))
     if ablation == "mask":
         rows = mask_rows(list(histories))
+    elif ablation == "decoder_loss":
+        rows = decoder_loss_rows()
     else:
         n = settings.data.n_episodes
         rows = data_scale_rows(sorted(set(sizes or [max(2, n // 4), max(2, n // 2), n])), settings.data.dir)
@@ -104,7 +111,9 @@ def write_ablation(out: Path, ablation: str, table: list[dict], settings) -> Non
     ev = settings.eval
     keys = {"mask": [Column("causal mask", "causal_mask"), Column("H", "history")],
             "data_scale": [Column("trajectories", "trajectories"), Column("SSIM", "ssim", "{:.3f}"),
-                           Column("PSNR (dB)", "psnr", "{:.1f}"), Column("LPIPS", "lpips", "{:.3f}")]}[ablation]
+                           Column("PSNR (dB)", "psnr", "{:.1f}"), Column("LPIPS", "lpips", "{:.3f}")],
+            "decoder_loss": [Column("decoder loss into predictor", "loss_into_predictor"),
+                             Column("SSIM", "ssim", "{:.3f}"), Column("PSNR (dB)", "psnr", "{:.1f}")]}[ablation]
     columns = [Column("row", "row"), *keys, Column("success", "success_rate", "{:.2f}"),
                Column("95 % low", "ci95_low", "{:.2f}"), Column("95 % high", "ci95_high", "{:.2f}"),
                Column("episodes", "n_episodes"), Column("random", "random_success_rate", "{:.2f}"),
@@ -114,6 +123,7 @@ def write_ablation(out: Path, ablation: str, table: list[dict], settings) -> Non
             f"(eval.seed={ev.seed}), budget {ev.budget} env steps, planner {settings.planner['name']}; "
             f"Wilson 95 % intervals.\n"
             + ("LPIPS: not computed (its backbone weights are unavailable offline).\n" if ablation == "data_scale" else "")
+            + ("val loss: world model plus decoder (what each row optimised).\n" if ablation == "decoder_loss" else "")
             + (f"Oracle (CEM in the simulator, uses simulator state): {oracle:.2f}.\n\n" if oracle is not None else "\n"))
     meta = {"ablation": ablation, "env": settings.env.name, "preset": settings.preset.name,
             "n_episodes": ev.n_episodes, "eval_seed": ev.seed, "budget": ev.budget, "planner": dict(settings.planner)}

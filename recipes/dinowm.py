@@ -83,7 +83,7 @@ def run(cfg: DictConfig) -> dict:
         trainer = pipeline.train_world_model(settings, dataset, latents, splits, encoder, device, world)
         if world.is_main:  # rank 0 alone plots and trains the decoder
             plot_losses(out / "losses.png", trainer.epoch_log, trainer.step_losses)
-            if settings.decoder.name != "none":  # its own loop on detached latents, after the predictor
+            if settings.decoder.name != "none" and not settings.decoder.joint:  # own loop, detached latents
                 pipeline.train_frame_decoder(settings, dataset, latents, splits, device)
         world.barrier()  # the checkpoints (and decoder) are complete before anyone plans with them
         timings["train_s"] = time.time() - t

@@ -1,9 +1,6 @@
 """recipes/ablations.py: the paper's ablation tables as config switches on the main recipe."""
 import json
 
-import pytest
-
-from dinowm_rl.errors import ConfigError
 from helpers import TINY, load_recipe
 
 FAST = [*TINY, "env=point", "eval.random_baseline=false", "eval.video_episodes=0", "decoder.epochs=1",
@@ -34,6 +31,13 @@ def test_data_scale_ablation_reports_image_metrics_per_size(tmp_path):
     assert "LPIPS: not computed" in (tmp_path / "abl" / "ablation_data_scale.md").read_text()
 
 
-def test_decoder_loss_ablation_is_refused_with_the_reason(tmp_path):
-    with pytest.raises(ConfigError, match="detached latents"):
-        load_recipe("ablations").run("decoder_loss", [*FAST, f"out_dir={tmp_path}/abl"])
+def test_decoder_loss_ablation_trains_the_decoder_with_the_predictor_both_ways(tmp_path):
+    import torch
+
+    rows = load_recipe("ablations").run("decoder_loss", [*FAST, f"out_dir={tmp_path}/abl", f"data.dir={tmp_path}/data"])
+    assert [r["loss_into_predictor"] for r in rows] == [False, True]
+    assert all(r["ssim"] is not None for r in rows)
+    for row in rows:
+        report = torch.load(f"{row['out_dir']}/checkpoints/decoder.pt", weights_only=True)["report"]
+        assert report["joint"] is True and report["loss_into_predictor"] is row["loss_into_predictor"]
+    assert "| decoder-loss-into-predictor | True |" in (tmp_path / "abl" / "ablation_decoder_loss.md").read_text()

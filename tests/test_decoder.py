@@ -50,3 +50,63 @@ def test_decoder_on_leaves_the_predictor_training_identical_and_draws_what_it_im
     assert 0 < metrics["decoder_ceiling"]["psnr"] and -1 <= metrics["ssim"] <= 1
     assert metrics["lpips"] is None and "unavailable offline" in metrics["lpips_status"]
     assert on["imagination"]["steps_ahead"] == [1, 2, 3] and len(on["imagination"]["latent_mse"]) == 3
+
+
+def _tiny_joint(into_predictor: bool):
+    from tensordict import TensorDict
+
+    from dinowm_rl import DinoWorldModel, WorldModelConfig
+    from dinowm_rl.models.decoder import JointDecoderLoss
+    from dinowm_rl.models.dinowm import DINOWM
+
+    torch.manual_seed(0)
+    wm = DinoWorldModel(WorldModelConfig(emb_dim=8, num_patches=4, history=2, action_dim=2, proprio_dim=2, depth=1,
+                                         heads=1, dim_head=4, mlp_dim=8, dropout=0.0))
+    joint = JointDecoderLoss(DINOWM, wm, TransposedConvDecoder(4, 8, 8, channels=8), into_predictor=into_predictor)
+    batch = TensorDict({"frames": torch.randn(3, 3, 4, 8), "proprio": torch.randn(3, 3, 2),
+                        "action": torch.randn(3, 2, 2),
+                        "pixels": torch.randint(0, 256, (3, 3, 8, 8, 3), dtype=torch.uint8)}, batch_size=[3])
+    return wm, joint, batch
+
+
+@pytest.mark.parametrize("into_predictor", [False, True])
+def test_joint_decoder_loss_reaches_the_predictor_only_when_asked(into_predictor):
+    wm, joint, batch = _tiny_joint(into_predictor)
+    wm.loss(batch["frames"], batch["proprio"], batch["action"])["loss"].backward()
+    alone = {k: p.grad.clone() for k, p in wm.predictor.named_parameters()}
+    wm.zero_grad()
+    out = joint(batch)
+    out["loss"].backward()
+    same = all(torch.equal(alone[k], p.grad) for k, p in wm.predictor.named_parameters())
+    assert same is (not into_predictor)
+    assert all(p.grad is not None and p.grad.abs().sum() > 0 for p in joint.decoder.parameters())
+    assert out["decoder_loss"] > 0 and torch.isclose(out["loss"], out["world_model_loss"] + out["decoder_loss"])
+
+
+def test_joint_training_keeps_the_predictor_as_without_a_decoder_unless_its_loss_flows_in(tmp_path):
+    recipe = load_recipe("dinowm")
+    common = ("env=point", "eval.oracle=false", "eval.random_baseline=false", "eval.video_episodes=0",
+              "decoder.channels=16", "decoder.steps=2", "decoder.trajectories=1", "stages=[generate,encode,train]",
+              f"data.dir={tmp_path}/data")
+    recipe.run(tiny_config(tmp_path / "off", *common))
+    recipe.run(tiny_config(tmp_path / "kept_out", *common, "decoder=transposed_conv", "decoder.joint=true"))
+    recipe.run(tiny_config(tmp_path / "flows_in", *common, "decoder=transposed_conv", "decoder.joint=true",
+                           "decoder.loss_into_predictor=true"))
+    off, kept, flows = (_model_state(tmp_path / name) for name in ("off", "kept_out", "flows_in"))
+    assert all(torch.equal(off[k], kept[k]) for k in off)
+    assert not all(torch.equal(off[k], flows[k]) for k in off)
+    saved = torch.load(tmp_path / "flows_in" / "run" / "checkpoints" / "decoder.pt", weights_only=True)
+    assert saved["report"]["joint"] is True and saved["report"]["loss_into_predictor"] is True
+    assert saved["report"]["val_reconstruction"]["frames"] > 0
+    last = torch.load(tmp_path / "kept_out" / "run" / "checkpoints" / "last.pt", weights_only=True)
+    assert "decoder" in last and last["epoch_log"][-1]["val_decoder_loss"] > 0
+
+
+@pytest.mark.parametrize("overrides, key", [(("decoder=transposed_conv", "decoder.loss_into_predictor=true"),
+                                             "decoder.loss_into_predictor"),
+                                            (("decoder.joint=true",), "decoder.joint")])
+def test_joint_options_without_what_they_need_name_the_key(tmp_path, overrides, key):
+    from dinowm_rl.errors import ConfigError
+
+    with pytest.raises(ConfigError, match=key.replace(".", r"\.")):
+        load_recipe("dinowm").run(tiny_config(tmp_path, *overrides))

@@ -1,7 +1,10 @@
 """A transposed-convolution decoder from frame latents back to pixels, for looking at what the
-world model imagines. Never in the planner's or the predictor's path: it trains on detached
-latents in its own loop (:func:`train_decoder`), after the predictor, with its own generator,
-so turning it on leaves the predictor's training bit for bit as it was.
+world model imagines. Never in the planner's path. By default it trains on detached latents in
+its own loop (:func:`train_decoder`), after the predictor, with its own generator, so turning it
+on leaves the predictor's training bit for bit as it was. With ``decoder.joint=true`` it trains in
+the predictor's steps instead (:class:`JointDecoderLoss`), decoding the window's true latents and
+the predicted ones; only ``decoder.loss_into_predictor=true`` (the paper's Table 6 ablation)
+lets that loss reach the predictor.
 
 The stack is the paper's VQ-VAE-style decoder without quantisation: a 1x1 projection of the
 patch grid, residual blocks, then stride-2 transposed convolutions up to the frame size
@@ -125,3 +128,49 @@ def reconstruction_metrics(decoder, latents, frames, rows: torch.Tensor, device=
         preds.append(decoder(torch.as_tensor(latents[idx]).to(device)).cpu())
         targets.append(to_unit(torch.as_tensor(frames[idx])))
     return {**image_metrics(torch.cat(preds), torch.cat(targets)), "frames": int(len(rows))}
+
+
+class JointDecoderLoss(nn.Module):
+    """The world model's loss plus a decoder trained in the same step (``decoder.joint=true``).
+
+    The decoder reconstructs every frame of the window from its true latent and frames
+    ``2..H+1`` from the predicted latents; ``decoder_loss`` is the sum of the two pixel MSEs and
+    ``loss`` = world-model loss + ``decoder_loss``. With ``into_predictor=False`` the predicted
+    latents are detached first, so the predictor's gradients are exactly those without a decoder;
+    with ``True`` the decoder's loss on them reaches the predictor (the paper's Table 6 row).
+    Batches need ``pixels`` ``(B, H+1, S, S, 3)`` uint8 beside ``frames`` ``(B, H+1, P, E)``.
+
+    Examples:
+        >>> import torch
+        >>> from dinowm_rl import DinoWorldModel, WorldModelConfig
+        >>> from dinowm_rl.models.dinowm import DINOWM
+        >>> from tensordict import TensorDict
+        >>> wm = DinoWorldModel(WorldModelConfig(emb_dim=8, num_patches=4, history=1, action_dim=2, proprio_dim=2,
+        ...                                      depth=1, heads=1, dim_head=4, mlp_dim=8))
+        >>> joint = JointDecoderLoss(DINOWM, wm, TransposedConvDecoder(4, 8, 8, channels=8), into_predictor=False)
+        >>> batch = TensorDict({"frames": torch.randn(3, 2, 4, 8), "proprio": torch.randn(3, 2, 2),
+        ...                     "action": torch.randn(3, 1, 2),
+        ...                     "pixels": torch.randint(0, 256, (3, 2, 8, 8, 3), dtype=torch.uint8)}, batch_size=[3])
+        >>> out = joint(batch)
+        >>> bool(torch.isclose(out["loss"], out["world_model_loss"] + out["decoder_loss"]))
+        True
+    """
+
+    def __init__(self, entry, model: nn.Module, decoder: TransposedConvDecoder, into_predictor: bool):
+        super().__init__()
+        self.entry, self.model, self.decoder, self.into_predictor = entry, model, decoder, into_predictor
+
+    def forward(self, batch) -> dict[str, torch.Tensor]:
+        out = dict(self.entry.loss_with_prediction(self.model, batch))
+        predicted = out.pop("prediction")  # (B, H, P, E)
+        if not self.into_predictor:
+            predicted = predicted.detach()
+        frames = to_unit(batch["pixels"])  # (B, H+1, S, S, 3)
+        true_latents = batch["frames"].detach()
+        reconstruction = F.mse_loss(self.decoder(true_latents.flatten(0, 1)), frames.flatten(0, 1))
+        prediction = F.mse_loss(self.decoder(predicted.flatten(0, 1)), frames[:, 1:].flatten(0, 1))
+        decoder_loss = reconstruction + prediction
+        world_model_loss = out["loss"]
+        return {**out, "loss": world_model_loss + decoder_loss, "world_model_loss": world_model_loss.detach(),
+                "decoder_loss": decoder_loss.detach(), "decoder_reconstruction_mse": reconstruction.detach(),
+                "decoder_prediction_mse": prediction.detach()}

@@ -62,6 +62,9 @@ class DinoWMEntry(ModelEntry):
     def loss(self, model: DinoWorldModel, batch: TensorDictBase) -> dict[str, torch.Tensor]:
         return model.loss(batch["frames"], batch["proprio"], batch["action"])
 
+    def loss_with_prediction(self, model: DinoWorldModel, batch: TensorDictBase) -> dict[str, torch.Tensor]:
+        return model.loss(batch["frames"], batch["proprio"], batch["action"], return_prediction=True)
+
     def param_groups(self, model: DinoWorldModel, train) -> list[dict]:
         """The paper's two learning rates: predictor, and the action/proprio embeddings."""
         embeddings = [*model.action_encoder.parameters(), *model.proprio_encoder.parameters()]

@@ -58,6 +58,15 @@ class ModelEntry(abc.ABC):
     @abc.abstractmethod
     def loss(self, model: nn.Module, batch: TensorDictBase) -> dict[str, torch.Tensor]: ...
 
+    def loss_with_prediction(self, model: nn.Module, batch: TensorDictBase) -> dict[str, torch.Tensor]:
+        """:meth:`loss` plus ``"prediction"``: the predicted frame latents ``(B, H, P, E)`` of
+        frames ``2..H+1``, not detached (``decoder.joint=true`` decodes them). Override to
+        support a decoder trained alongside; the default refuses."""
+        from dinowm_rl.errors import ConfigError
+
+        raise ConfigError(f"model={self.name} does not expose its predicted latents, so decoder.joint=true cannot "
+                          f"train a decoder alongside it; use decoder.joint=false (the decoder's own loop).")
+
     def param_groups(self, model: nn.Module, train) -> list[dict]:
         """One group at ``train.lr_predictor`` (override for per-part learning rates)."""
         return [{"params": list(model.parameters()), "lr": train.lr_predictor}]

@@ -89,8 +89,12 @@ class DinoWorldModel(nn.Module):
         extra = torch.cat([proprio_emb, act], dim=-1).unsqueeze(2).expand(-1, -1, p, -1)
         return torch.cat([visual, extra.to(visual.dtype)], dim=-1)
 
-    def loss(self, visual: torch.Tensor, proprio: torch.Tensor, action: torch.Tensor) -> dict[str, torch.Tensor]:
-        """Teacher-forced next-frame MSE on a window of ``H + 1`` frames (action dims excluded)."""
+    def loss(self, visual: torch.Tensor, proprio: torch.Tensor, action: torch.Tensor,
+             return_prediction: bool = False) -> dict[str, torch.Tensor]:
+        """Teacher-forced next-frame MSE on a window of ``H + 1`` frames (action dims excluded).
+
+        ``return_prediction`` adds ``"prediction"``: the predicted visual latents of frames
+        ``2..H+1``, ``(B, H, P, E)``, not detached (for a decoder trained alongside)."""
         h = self.config.history
         if visual.shape[1] != h + 1:
             raise ValueError(f"loss expects windows of history + 1 = {h + 1} frames, got {visual.shape[1]}")
@@ -107,7 +111,10 @@ class DinoWorldModel(nn.Module):
         proprio_loss = F.mse_loss(pred[..., e : e + pe], target_proprio.unsqueeze(2).expand(-1, -1, pred.shape[2], -1))
         # Equal to one MSE over the (visual + proprio) feature axis of every token, as the paper.
         loss = (visual_loss * e + proprio_loss * pe) / (e + pe)
-        return {"loss": loss, "visual_loss": visual_loss.detach(), "proprio_loss": proprio_loss.detach()}
+        out = {"loss": loss, "visual_loss": visual_loss.detach(), "proprio_loss": proprio_loss.detach()}
+        if return_prediction:
+            out["prediction"] = pred[..., :e]
+        return out
 
     def _add_current(self, pred: torch.Tensor, visual: torch.Tensor, proprio_emb: torch.Tensor) -> torch.Tensor:
         """``predict_residual``: add the current frame's visual latent ``(..., P, E)`` and proprio

@@ -43,8 +43,8 @@ class WindowBatcher:
     """
 
     def __init__(self, windows: FrameskipWindows, frames, actions: torch.Tensor,
-                 proprio: torch.Tensor, action_norm: Normalizer, proprio_norm: Normalizer, device):
-        self.windows, self.frames, self.device = windows, frames, device
+                 proprio: torch.Tensor, action_norm: Normalizer, proprio_norm: Normalizer, device, pixels=None):
+        self.windows, self.frames, self.device, self.pixels = windows, frames, device, pixels
         self.actions = action_norm.normalize(actions.float())  # (N, a), in RAM: small
         self.proprio = proprio_norm.normalize(proprio.float())  # (N, p)
 
@@ -55,12 +55,19 @@ class WindowBatcher:
             "proprio": self.proprio[rows],  # (B, H+1, p)
             "action": self.actions[self.windows.action_rows(starts)].flatten(-2),  # (B, H, f*a)
         }, batch_size=[len(starts)])
+        if self.pixels is not None:  # a decoder trained alongside (decoder.joint) reconstructs them
+            batch["pixels"] = torch.as_tensor(self.pixels[rows.reshape(-1)]).view(*rows.shape, *self.pixels.shape[1:])
         return batch.to(self.device)
 
 
 class Trainer:
     """Fits any `MODELS` entry's module through the entry's ``loss`` and ``param_groups``;
     ``fit()`` returns the per-epoch log. It knows nothing else about the model.
+
+    ``loss_module`` replaces ``entry.loss`` (a module computing the loss dict from a batch, e.g.
+    :class:`~dinowm_rl.models.decoder.JointDecoderLoss`); ``extra_modules`` (name -> module) train
+    alongside with their own ``extra_groups`` of optimiser parameters and are saved in ``last.pt``
+    under their names; gradient clipping applies to the model's parameters only.
 
     Examples:
         >>> trainer = Trainer(model, MODELS.get("dinowm"), train_batcher, val_batcher,
@@ -70,20 +77,25 @@ class Trainer:
 
     def __init__(self, model: nn.Module, entry: ModelEntry, train: WindowBatcher, val: WindowBatcher,
                  config: TrainConfig, seed: int, device: str | torch.device, checkpoint_dir: str | Path,
-                 extra: dict, progress: bool = True, logger=None, world: World | None = None):
+                 extra: dict, progress: bool = True, logger=None, world: World | None = None,
+                 loss_module: nn.Module | None = None, extra_modules: dict[str, nn.Module] | None = None,
+                 extra_groups: list[dict] = ()):
         self.model, self.entry, self.train_batches, self.val_batches = model.to(device), entry, train, val
         self.world = world if world is not None else World()
-        self.loss_module = _EntryLoss(entry, self.model)
+        self.extra_modules = {k: m.to(device) for k, m in (extra_modules or {}).items()}
+        self.loss_core = loss_module.to(device) if loss_module is not None else _EntryLoss(entry, self.model)
+        self.loss_module = self.loss_core
         if self.world.distributed:
             from torch.nn.parallel import DistributedDataParallel
 
             on_cuda = torch.device(device).type == "cuda"
-            self.loss_module = DistributedDataParallel(self.loss_module, device_ids=[torch.device(device)] if on_cuda
+            self.loss_module = DistributedDataParallel(self.loss_core, device_ids=[torch.device(device)] if on_cuda
                                                        else None)
         self.logger = logger  # a torchrl.record.loggers.Logger (train.logger), or None
         self.config, self.seed, self.device = config, seed, device
         self.dir, self.extra, self.progress = Path(checkpoint_dir), extra, progress
-        self.optimizer = torch.optim.AdamW(entry.param_groups(model, config), weight_decay=config.weight_decay)
+        self.optimizer = torch.optim.AdamW([*entry.param_groups(model, config), *extra_groups],
+                                           weight_decay=config.weight_decay)
         self.epoch, self.step_in_epoch, self.global_step = 0, 0, 0
         self.epoch_log: list[dict] = []  # one row per epoch: losses and seconds
         self.step_losses: list[list[float]] = []  # [global_step, train loss] every step
@@ -92,6 +104,7 @@ class Trainer:
     def state(self) -> dict:
         return {
             "model": self.model.state_dict(),
+            **{name: module.state_dict() for name, module in self.extra_modules.items()},
             "optimizer": self.optimizer.state_dict(),
             "epoch": self.epoch, "step_in_epoch": self.step_in_epoch, "global_step": self.global_step,
             "epoch_log": self.epoch_log, "step_losses": self.step_losses,
@@ -118,6 +131,8 @@ class Trainer:
             return False
         payload = load_checkpoint(path, map_location=self.device)
         self.model.load_state_dict(payload["model"])
+        for name, module in self.extra_modules.items():
+            module.load_state_dict(payload[name])
         self.optimizer.load_state_dict(payload["optimizer"])
         self.epoch, self.step_in_epoch = payload["epoch"], payload["step_in_epoch"]
         self.global_step = payload["global_step"]
@@ -162,7 +177,7 @@ class Trainer:
 
     @torch.no_grad()
     def validate(self) -> dict[str, float]:
-        self.model.eval()
+        self.loss_core.eval()
         totals: dict[str, float] = {}
         n = 0
         for i, starts in enumerate(self.val_batches.windows.batches(self.config.batch_size, shuffle=False)):
@@ -172,7 +187,7 @@ class Trainer:
             if len(local) == 0:
                 continue
             with self._autocast():
-                losses = self.entry.loss(self.model, self.val_batches(local))
+                losses = self.loss_core(self.val_batches(local))
             for k, v in losses.items():
                 totals[k] = totals.get(k, 0.0) + float(v) * len(local)
             n += len(local)
@@ -189,7 +204,7 @@ class Trainer:
         while self.epoch < cfg.epochs:
             t0 = time.time()
             batches = self._epoch_order()
-            self.model.train()
+            self.loss_core.train()
             running, seen = 0.0, 0
             bar = tqdm(batches[self.step_in_epoch :], desc=f"train epoch {self.epoch + 1}/{cfg.epochs}",
                        disable=not self.progress, unit="step")
