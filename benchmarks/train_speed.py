@@ -15,7 +15,9 @@ The two steps alternate (one of each per round, ``--steps`` rounds after a warm-
 and each figure is the median of its rounds, so a change of machine load hits both alike.
 Prints one JSON object on its last line with ``samples_per_s``, ``reference_samples_per_s``,
 ``speedup_vs_reference``, ``peak_memory_bytes`` (ours: ru_maxrss on CPU read before the reference
-runs, torch.cuda.max_memory_allocated on CUDA) and ``reference_peak_memory_bytes``. The default
+runs, torch.cuda.max_memory_allocated on CUDA) and ``reference_peak_memory_bytes``; with
+``--with-decoder`` also ``joint_samples_per_s`` and ``joint_decoder_cost`` (the extra time of our
+step with ``decoder.joint=true``, as a fraction). The default
 is the paper's size (224 px frames, encoder input 196 px = 196 patches, depth 6, 16 heads x 64,
 MLP 2048, H = 3); ``--size quick`` is the quick preset's (64 px frames, 84 px = 36 patches).
 
@@ -63,6 +65,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--device", default="cpu")
     p.add_argument("--threads", type=int, default=0, help="CPU threads (0: torch's default)")
     p.add_argument("--no-reference", action="store_true", help="time our step only")
+    p.add_argument("--with-decoder", action="store_true",
+                   help="also time our step with the decoder trained in it (decoder.joint=true): joint_samples_per_s")
     return p
 
 
@@ -114,14 +118,36 @@ def main(argv: list[str] | None = None) -> dict:
         optimizer.step()
 
     ours()  # warm-up
-    ours_times = [timed_step(ours, device)] if args.no_reference else []
+    ours_times = []
     result = {
         "size": args.size, **size, "patches": p, "batch": b, "steps": args.steps, "precision": args.precision,
         "device": str(device), "threads": torch.get_num_threads(), "torch": torch.__version__,
         "processor": platform.processor(), "malloc_tuned": malloc_tuned(),
         "peak_memory_bytes": peak_memory_bytes(device),
     }
-    reference_times = []
+    reference_times, joint_times = [], []
+    joint = None  # the joint step, with --with-decoder
+    if args.with_decoder:  # decoder.joint=true: the decoder trained in our step, on cached latents
+        from tensordict import TensorDict
+
+        from dinowm_rl.models.decoder import JointDecoderLoss
+        from dinowm_rl.models.dinowm import DINOWM
+
+        joint_decoder = TransposedConvDecoder(p, e, size["frame"], args.decoder_channels).to(device).train()
+        joint_loss = JointDecoderLoss(DINOWM, model, joint_decoder, into_predictor=False)
+        joint_optimizer = torch.optim.AdamW([*model.parameters(), *joint_decoder.parameters()], lr=5e-5)
+        pixels = torch.randint(0, 256, (b, h + 1, size["frame"], size["frame"], 3), dtype=torch.uint8, device=device)
+        batch = TensorDict({"frames": latents, "proprio": proprio, "action": action[:, :h], "pixels": pixels},
+                           batch_size=[b])
+
+        def joint():
+            with autocast():
+                loss = joint_loss(batch)["loss"]
+            joint_optimizer.zero_grad(set_to_none=True)
+            loss.backward()
+            joint_optimizer.step()
+
+        joint()  # warm-up
     if not args.no_reference:
         decoder = TransposedConvDecoder(p, e, size["frame"], args.decoder_channels).to(device).train()
         ref_optimizer = torch.optim.AdamW([*model.parameters(), *decoder.parameters()], lr=5e-5)
@@ -142,14 +168,19 @@ def main(argv: list[str] | None = None) -> dict:
 
         reference()  # warm-up
         result["reference_peak_memory_bytes"] = peak_memory_bytes(device)
-        # alternate the two, one step each per round, so that a change of load hits both alike
-        for _ in range(args.steps):
-            ours_times.append(timed_step(ours, device))
+    # alternate the variants, one step each per round, so that a change of load hits all alike
+    for _ in range(args.steps):
+        ours_times.append(timed_step(ours, device))
+        if joint is not None:
+            joint_times.append(timed_step(joint, device))
+        if not args.no_reference:
             reference_times.append(timed_step(reference, device))
-    else:
-        ours_times += [timed_step(ours, device) for _ in range(args.steps - 1)]
     seconds = median(ours_times)
     result.update({"seconds_per_step": seconds, "samples_per_s": b / seconds, "step_seconds": ours_times})
+    if joint_times:
+        joint_seconds = median(joint_times)
+        result.update({"joint_seconds_per_step": joint_seconds, "joint_samples_per_s": b / joint_seconds,
+                       "joint_decoder_cost": joint_seconds / seconds - 1.0})
     if reference_times:
         ref_seconds = median(reference_times)
         result.update({"reference_seconds_per_step": ref_seconds, "reference_samples_per_s": b / ref_seconds,

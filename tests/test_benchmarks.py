@@ -123,8 +123,9 @@ def test_generate_speed_prints_json_and_one_dataset_per_seed(capsys):
 def test_train_speed_prints_json(capsys):
     out = load("train_speed").main(["--size", "quick", "--resolution", "28", "--frame", "28", "--depth", "1",
                                     "--heads", "2", "--dim-head", "8", "--mlp-dim", "32", "--batch", "2",
-                                    "--steps", "1"])
+                                    "--steps", "1", "--with-decoder"])
     assert last_json(capsys) == json.loads(json.dumps(out))
+    assert out["joint_samples_per_s"] > 0 and out["joint_decoder_cost"] > -1
     for key in ("samples_per_s", "reference_samples_per_s", "speedup_vs_reference", "peak_memory_bytes",
                 "reference_peak_memory_bytes"):
         assert out[key] > 0, key
