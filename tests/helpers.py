@@ -17,9 +17,16 @@ TINY = [
 ]
 
 
-def tiny_config(tmp_path, *overrides):
+#: TINY's DINO-WM predictor sizes (other models do not have these keys)
+DINOWM_SIZES = ("model.depth=", "model.heads=", "model.dim_head=", "model.mlp_dim=")
+
+
+def tiny_config(tmp_path, *overrides, drop: tuple[str, ...] = ()):
+    """The TINY config in ``tmp_path`` plus ``overrides``; TINY entries starting with one of
+    ``drop`` are left out (e.g. ``drop=DINOWM_SIZES`` for another model)."""
+    base = [o for o in TINY if not o.startswith(tuple(drop))] if drop else TINY
     with initialize_config_dir(config_dir=str(CONF), version_base="1.3"):
-        return compose("config", overrides=[*TINY, f"out_dir={tmp_path}/run", f"data.dir={tmp_path}/data", *overrides])
+        return compose("config", overrides=[*base, f"out_dir={tmp_path}/run", f"data.dir={tmp_path}/data", *overrides])
 
 
 def tiny_settings(tmp_path, *overrides):

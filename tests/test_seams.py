@@ -9,7 +9,7 @@ import toy_model  # noqa: F401  (registers the toy model in MODELS)
 from dinowm_rl.errors import ConfigError
 from dinowm_rl.planners.base import SequencePlanner
 from dinowm_rl.planners.registry import PLANNERS, PlannerEntry
-from helpers import TINY, load_recipe, tiny_config
+from helpers import DINOWM_SIZES, load_recipe, tiny_config
 
 
 
@@ -64,17 +64,15 @@ def test_toy_env_collects_trains_and_plans_through_the_recipe(tmp_path):
 
 
 def test_toy_model_trains_through_the_trainer_and_plans_through_the_closed_loop(tmp_path, extra_conf):
-    dinowm_sizes = [o for o in TINY if o.startswith("model.")]
-    overrides = [extra_conf, "model=toy_mean_latent", "eval.video_episodes=0",
-                 *(f"~model.{k}" for k in ("depth", "heads", "dim_head", "mlp_dim"))]
-    cfg = tiny_config(tmp_path, *overrides)
-    assert not any(o in overrides for o in dinowm_sizes)
+    overrides = [extra_conf, "model=toy_mean_latent", "eval.video_episodes=0"]
+    cfg = tiny_config(tmp_path, *overrides, drop=DINOWM_SIZES)
+    assert "depth" not in cfg.model  # the preset sizes DINO-WM only (model_preset/dinowm_quick.yaml)
     results = _recipe().run(cfg)
     payload = torch.load(tmp_path / "run" / "checkpoints" / "last.pt", weights_only=True)
     assert payload["model_name"] == "toy_mean_latent" and payload["world_model_config"]["width"] == 16
     assert results["n_episodes"] == 2 and all("final_latent_distance" in ep for ep in results["episodes"])
     # the checkpoint alone rebuilds the toy model for planning (stages=[evaluate])
-    again = _recipe().run(tiny_config(tmp_path, *overrides, "stages=[evaluate]"))
+    again = _recipe().run(tiny_config(tmp_path, *overrides, "stages=[evaluate]", drop=DINOWM_SIZES))
     assert again["episodes"] == results["episodes"]
 
 

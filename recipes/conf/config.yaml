@@ -10,6 +10,7 @@ defaults:
   - planner: cem
   - decoder: none
   - preset: quick
+  - optional model_preset: ${model}_${preset}   # per-model sizes of a preset (model_preset/<model>_<preset>.yaml)
   - optional env_preset: ${env}_${preset}   # per-env sizes of a preset (env_preset/<env>_<preset>.yaml), if any
 
 seed: 0              # data, split, init and batch order flow from it (evaluation has its own eval.seed)

@@ -15,7 +15,7 @@ encoder:
 data:
   n_episodes: 18500
   steps: 100
-model: {history: 3, depth: 6, heads: 16, dim_head: 64, mlp_dim: 2048}
+model: {history: 3}   # the model's own sizes: model_preset/<model>_paper.yaml
 train: {epochs: 100, batch_size: 32}
 planner: {horizon: 5, num_candidates: 300, top_k: 30, optim_steps: 30}
 eval: {n_episodes: 50, budget: 50, parallel: 10}

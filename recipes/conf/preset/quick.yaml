@@ -21,7 +21,7 @@ encoder:
 data:
   n_episodes: 200
   steps: 60
-model: {history: 3, depth: 2, heads: 4, dim_head: 32, mlp_dim: 256}
+model: {history: 3}   # the model's own sizes: model_preset/<model>_quick.yaml
 train: {epochs: 4, batch_size: 32, lr_predictor: 5.0e-4, checkpoint_every: 200}
 planner: {horizon: 3, num_candidates: 96, top_k: 10, optim_steps: 5}
 eval: {n_episodes: 20, oracle_episodes: 10, budget: 50, parallel: 10, video_episodes: 4, precision: auto}   # bf16 only where the CPU has it natively
