@@ -276,6 +276,9 @@ def encode(cfg: RunConfig, dataset: TrajectoryDataset, encoder: FrozenEncoder, w
     """Build the on-disk latent cache and return it (checked), or None when ``encoder.cache=false``.
     Under torchrun every rank calls it and encodes its share of the frames."""
     world = world if world is not None else World()
+    if MODELS.get(cfg.model.name).inputs != "latents":
+        log.info("model=%s trains on pixels: no latent cache to encode", cfg.model.name)
+        return None
     if cfg.encoder.cache:
         return build_latent_cache(dataset, encoder, batch_size=cfg.encoder.batch_size,
                                   progress=cfg.progress and world.is_main, world=world)

@@ -79,6 +79,7 @@ class ModelEntry(abc.ABC):
 #: name -> :class:`ModelEntry` instance
 MODELS: Registry[ModelEntry] = Registry("model")
 MODELS.add_lazy("dinowm", "dinowm_rl.models.dinowm:DINOWM")
+MODELS.add_lazy("tdmpc2", "dinowm_rl.models.tdmpc2:TDMPC2")
 
 
 def model_entry(name: str) -> ModelEntry:

@@ -1,0 +1,86 @@
+"""model=tdmpc2, the TD-MPC2-style baseline: its loss trains, its model env is a valid TorchRL env,
+CEM lowers its latent distance to a goal, and its checkpoint alone rebuilds it for planning."""
+import pytest
+import torch
+from tensordict import TensorDict
+from torchrl.envs.utils import check_env_specs
+from torchrl.modules import CEMPlanner
+
+from dinowm_rl.models.registry import MODELS, ModelDims
+from dinowm_rl.models.tdmpc2 import TdMpc2Env, TdMpc2WorldModel
+from dinowm_rl.errors import ConfigError
+from helpers import DINOWM_SIZES, load_recipe, tiny_config
+
+
+def tiny_model(seed=0):
+    torch.manual_seed(seed)
+    return TdMpc2WorldModel(frame_size=28, proprio_dim=2, action_dim=4, latent_dim=16, simnorm_dim=4, channels=4,
+                            mlp_dim=32)
+
+
+def test_training_steps_reduce_the_consistency_loss():
+    model = tiny_model()
+    g = torch.Generator().manual_seed(1)
+    pixels = torch.randint(0, 256, (8, 3, 28, 28, 3), dtype=torch.uint8, generator=g)
+    proprio, action = torch.randn(8, 3, 2, generator=g), torch.randn(8, 2, 4, generator=g)
+    opt = torch.optim.Adam(model.parameters(), lr=3e-3)
+    first = model.loss(pixels, proprio, action)["loss"].item()
+    for _ in range(30):
+        loss = model.loss(pixels, proprio, action)["loss"]
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    assert model.loss(pixels, proprio, action)["loss"].item() < 0.5 * first
+
+
+def test_model_env_passes_check_env_specs():
+    check_env_specs(TdMpc2Env(tiny_model(), observer=None, low=-torch.ones(4), high=torch.ones(4)))
+
+
+def test_cem_lowers_the_latent_distance_to_a_reachable_goal():
+    model = tiny_model().eval()
+    env = TdMpc2Env(model, observer=None, low=-torch.ones(4), high=torch.ones(4))
+    with torch.no_grad():
+        start = model.encode(torch.randint(0, 256, (1, 28, 28, 3), dtype=torch.uint8), torch.zeros(1, 2))
+        goal = start
+        for a in (0.8, -0.6, 0.9):  # a goal three known tokens away
+            goal = model.next(goal, torch.full((1, 4), a))
+    state = env.state_from_latents(start, goal)
+    planner = CEMPlanner(env, planning_horizon=3, optim_steps=6, num_candidates=64, top_k=8)
+    torch.manual_seed(0)
+    with torch.no_grad():
+        state_after = state.clone()
+        for _ in range(3):  # MPC: plan, execute the first token in the model, replan
+            action = planner(state_after.clone())["action"]
+            state_after = env.step(state_after.clone().set("action", action))["next"].select(*state.keys())
+    assert state_after["goal_distance"].item() < 0.5 * state["goal_distance"].item()
+
+
+def test_options_are_checked():
+    with pytest.raises(ConfigError, match="model.latent_dim"):
+        MODELS.get("tdmpc2").options(latent_dim=10, simnorm_dim=4)
+
+
+def test_trains_and_plans_through_the_recipe_and_rebuilds_from_its_checkpoint(tmp_path):
+    recipe = load_recipe("dinowm")
+    overrides = ["env=point", "model=tdmpc2", "model.latent_dim=16", "model.simnorm_dim=4", "model.channels=4",
+                 "model.mlp_dim=16", "eval.video_episodes=0"]
+    results = recipe.run(tiny_config(tmp_path, *overrides, drop=DINOWM_SIZES))
+    payload = torch.load(tmp_path / "run" / "checkpoints" / "last.pt", weights_only=True)
+    assert payload["model_name"] == "tdmpc2" and payload["world_model_config"]["latent_dim"] == 16
+    assert "latent_spread" in payload["epoch_log"][-1] or "val_latent_spread" in payload["epoch_log"][-1]
+    assert not (tmp_path / "data" / "latents").exists()  # a pixel model: nothing encoded with DINOv2
+    assert results["n_episodes"] == 2 and 0 <= results["success_rate"] <= 1
+    again = recipe.run(tiny_config(tmp_path, *overrides, "stages=[evaluate]", drop=DINOWM_SIZES))
+    assert again["episodes"] == results["episodes"]
+
+
+def test_model_batches_are_pixels(tmp_path):
+    """The entry reads pixel windows: frames (B, H+1, S, S, 3) uint8."""
+    entry = MODELS.get("tdmpc2")
+    assert entry.inputs == "pixels"
+    model = entry.build(entry.options(latent_dim=16, simnorm_dim=4, channels=4, mlp_dim=16),
+                        ModelDims(frame_shape=(28, 28, 3), action_dim=4, proprio_dim=2), history=2)
+    batch = TensorDict({"frames": torch.zeros(2, 3, 28, 28, 3, dtype=torch.uint8), "proprio": torch.zeros(2, 3, 2),
+                        "action": torch.zeros(2, 2, 4)}, batch_size=[2])
+    assert entry.loss(model, batch)["loss"].ndim == 0
