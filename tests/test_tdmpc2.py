@@ -84,3 +84,24 @@ def test_model_batches_are_pixels(tmp_path):
     batch = TensorDict({"frames": torch.zeros(2, 3, 28, 28, 3, dtype=torch.uint8), "proprio": torch.zeros(2, 3, 2),
                         "action": torch.zeros(2, 2, 4)}, batch_size=[2])
     assert entry.loss(model, batch)["loss"].ndim == 0
+
+
+def test_baseline_comparison_writes_models_by_envs_with_the_reference_rows(tmp_path):
+    from helpers import TINY
+
+    rows = load_recipe("baseline_comparison").run(
+        ["dinowm", "tdmpc2"], ["point"], [*TINY, "eval.video_episodes=0", f"out_dir={tmp_path}/cmp",
+                                          f"data.dir={tmp_path}/data"])
+    assert [r["row"] for r in rows] == ["dinowm", "tdmpc2", "random actions", "do nothing", "oracle (simulator state)"]
+    assert all(0 <= r["point"] <= 1 for r in rows)
+    table = (tmp_path / "cmp" / "baseline_comparison.md").read_text()
+    assert "point (2 eps)" in table and "| tdmpc2 |" in table
+    assert (tmp_path / "cmp" / "point" / "tdmpc2" / "results.json").is_file()
+    assert (tmp_path / "data-point").is_dir()  # one dataset per env, shared by the models
+
+
+def test_baseline_comparison_refuses_an_unbuilt_model(tmp_path):
+    from dinowm_rl.errors import UnknownNameError
+
+    with pytest.raises(UnknownNameError, match="tdmpc2"):
+        load_recipe("baseline_comparison").run(["iris"], ["point"], [f"out_dir={tmp_path}/cmp"])
