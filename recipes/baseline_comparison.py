@@ -1,7 +1,7 @@
 """World models compared across envs: the paper's Table 1 layout (rows: models, columns: envs).
 
-    python recipes/baseline_comparison.py                                  # dinowm and tdmpc2 on pusht, quick
-    python recipes/baseline_comparison.py --models dinowm,tdmpc2 --envs pusht,wall,pointmaze
+    python recipes/baseline_comparison.py                                  # dinowm, tdmpc2, iris on pusht, quick
+    python recipes/baseline_comparison.py --models dinowm,tdmpc2,iris --envs pusht,wall,pointmaze
     python recipes/baseline_comparison.py --envs wall preset=paper         # GPU sizes
 
 Every (model, env) cell is a normal run of the main recipe (``recipes/dinowm.py`` ``run()``) with
@@ -15,7 +15,7 @@ an upper bound), measured once per env with the first model. Each figure is the 
 Writes ``baseline_comparison.md``, ``.csv`` and ``.json`` in ``out_dir`` (default
 ``runs/baselines-${preset.name}-seed${seed}``).
 
-Models not registered yet (``dreamerv3``, ``iris``) are refused naming the registered ones.
+A model not registered yet (``dreamerv3``) is refused naming the registered ones.
 """
 from __future__ import annotations
 
@@ -114,7 +114,7 @@ def run(models: list[str], envs: list[str], overrides: list[str] = ()) -> list[d
 def main(argv: list[str]) -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0],
                                      epilog="Other arguments are Hydra overrides of the main recipe's config.")
-    parser.add_argument("--models", default="dinowm,tdmpc2", help="comma-separated MODELS names")
+    parser.add_argument("--models", default="dinowm,tdmpc2,iris", help="comma-separated MODELS names")
     parser.add_argument("--envs", default="pusht", help="comma-separated ENVS names")
     args, rest = parser.parse_known_args(argv)
     logging.basicConfig(level=logging.INFO, format="[%(asctime)s][%(name)s][%(levelname)s] - %(message)s")

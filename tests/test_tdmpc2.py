@@ -104,4 +104,4 @@ def test_baseline_comparison_refuses_an_unbuilt_model(tmp_path):
     from dinowm_rl.errors import UnknownNameError
 
     with pytest.raises(UnknownNameError, match="tdmpc2"):
-        load_recipe("baseline_comparison").run(["iris"], ["point"], [f"out_dir={tmp_path}/cmp"])
+        load_recipe("baseline_comparison").run(["dreamerv3"], ["point"], [f"out_dir={tmp_path}/cmp"])

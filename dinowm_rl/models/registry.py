@@ -80,6 +80,7 @@ class ModelEntry(abc.ABC):
 MODELS: Registry[ModelEntry] = Registry("model")
 MODELS.add_lazy("dinowm", "dinowm_rl.models.dinowm:DINOWM")
 MODELS.add_lazy("tdmpc2", "dinowm_rl.models.tdmpc2:TDMPC2")
+MODELS.add_lazy("iris", "dinowm_rl.models.iris:IRIS")
 
 
 def model_entry(name: str) -> ModelEntry:

@@ -1,0 +1,282 @@
+"""The `MODELS` entry ``iris``: an IRIS-style baseline, discrete tokens predicted one by one.
+
+Two parts trained together on the same offline windows (pixels), reward-free:
+
+* a **tokenizer**: a conv encoder to a ``grid x grid`` map, vector-quantised against a codebook of
+  ``codes`` vectors (straight-through; codebook + commitment losses) and decoded back to pixels by
+  :class:`~dinowm_rl.models.decoder.TransposedConvDecoder` (reconstruction MSE), so every frame
+  becomes ``K = grid**2`` discrete tokens;
+* a **GPT-style transformer** over the window's sequence ``[frame tokens, action]`` per frame, with
+  a token-level causal mask, trained by next-token cross-entropy on the frame tokens (the
+  tokenizer's codes, detached).
+
+Imagination generates the next frame's ``K`` tokens autoregressively, token by token (greedy
+argmax), each a full transformer pass: the contrast the paper draws with DINO-WM's one-pass,
+frame-level prediction. The planning cost is the mean squared distance between the codebook
+vectors of the predicted final frame and those of the encoded goal (``eval.planning_cost=final``).
+Greedy decoding is not differentiable, so ``planner=gd`` does not apply. TorchRL has no IRIS.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import torch
+import torch.nn.functional as F
+from tensordict import TensorDict, TensorDictBase
+from tensordict.nn import TensorDictModule, TensorDictSequential
+from torch import nn
+from torchrl.data import Bounded, Composite, Unbounded
+from torchrl.envs import ModelBasedEnvBase
+
+from dinowm_rl.config import POSITIVE, Checked
+from dinowm_rl.errors import ConfigError
+from dinowm_rl.models.decoder import TransposedConvDecoder, to_unit
+from dinowm_rl.models.registry import ModelDims, ModelEntry
+
+
+@dataclass
+class IrisOptions(Checked):
+    """`model=iris` options (small by default: a CPU-sized IRIS)."""
+
+    _prefix = "model"
+    grid: int = field(default=4, metadata=POSITIVE)  # tokens per frame side: K = grid ** 2
+    codes: int = field(default=512, metadata=POSITIVE)  # codebook size
+    code_dim: int = field(default=64, metadata=POSITIVE)  # codebook vector width
+    channels: int = field(default=32, metadata=POSITIVE)  # tokenizer conv width
+    dim: int = field(default=128, metadata=POSITIVE)  # transformer width
+    depth: int = field(default=2, metadata=POSITIVE)  # transformer blocks
+    heads: int = field(default=4, metadata=POSITIVE)
+    commitment: float = field(default=0.25, metadata=POSITIVE)  # VQ commitment weight
+
+    def check(self) -> None:
+        if self.dim % self.heads:
+            raise ConfigError(f"config key 'model.dim' ({self.dim}) must be a multiple of model.heads ({self.heads}).")
+
+
+class IrisWorldModel(nn.Module):
+    """Tokenizer + autoregressive transformer (see the module doc).
+
+    Examples:
+        >>> wm = IrisWorldModel(frame_size=16, action_dim=2, history=2, grid=2, codes=8, code_dim=4, channels=4,
+        ...                     dim=8, depth=1, heads=2)
+        >>> tokens = wm.tokenize(torch.zeros(3, 16, 16, 3, dtype=torch.uint8))
+        >>> tokens.shape, tokens.dtype
+        (torch.Size([3, 4]), torch.int64)
+        >>> wm.generate(tokens[:, None].expand(3, 2, 4), torch.zeros(3, 2, 2)).shape
+        torch.Size([3, 4])
+    """
+
+    def __init__(self, frame_size: int, action_dim: int, history: int, grid: int = 4, codes: int = 512,
+                 code_dim: int = 64, channels: int = 32, dim: int = 128, depth: int = 2, heads: int = 4,
+                 commitment: float = 0.25):
+        super().__init__()
+        self.dims = dict(frame_size=frame_size, action_dim=action_dim, history=history, grid=grid, codes=codes,
+                         code_dim=code_dim, channels=channels, dim=dim, depth=depth, heads=heads, commitment=commitment)
+        c, self.k, self.history, self.commitment = channels, grid * grid, history, commitment
+        self.encoder = nn.Sequential(
+            nn.Conv2d(3, c, 4, stride=2, padding=1), nn.ReLU(), nn.Conv2d(c, c, 4, stride=2, padding=1), nn.ReLU(),
+            nn.Conv2d(c, code_dim, 3, padding=1), nn.AdaptiveAvgPool2d(grid))
+        self.codebook = nn.Embedding(codes, code_dim)
+        nn.init.uniform_(self.codebook.weight, -1.0 / codes, 1.0 / codes)
+        self.decoder = TransposedConvDecoder(self.k, code_dim, frame_size, channels)
+        self.token_embedding = nn.Embedding(codes, dim)
+        self.action_embedding = nn.Linear(action_dim, dim)
+        self.positions = nn.Parameter(torch.zeros(1, (history + 1) * (self.k + 1), dim))
+        layer = nn.TransformerEncoderLayer(dim, heads, 4 * dim, dropout=0.0, batch_first=True, norm_first=True)
+        self.transformer = nn.TransformerEncoder(layer, depth, enable_nested_tensor=False)
+        self.head = nn.Linear(dim, codes)
+
+    # -- tokenizer ---------------------------------------------------------------------------
+    def _encode(self, pixels: torch.Tensor) -> torch.Tensor:
+        """``(N, S, S, 3)`` uint8 -> continuous ``(N, K, code_dim)``."""
+        x = to_unit(pixels).permute(0, 3, 1, 2) - 0.5
+        return self.encoder(x).flatten(2).transpose(1, 2)
+
+    def _quantise(self, z: torch.Tensor) -> torch.Tensor:
+        """Nearest code index of every vector ``(..., code_dim)`` -> ``(...)``."""
+        distances = (z.unsqueeze(-2) - self.codebook.weight).pow(2).sum(-1)
+        return distances.argmin(-1)
+
+    @torch.no_grad()
+    def tokenize(self, pixels: torch.Tensor) -> torch.Tensor:
+        """``(..., S, S, 3)`` uint8 -> token ids ``(..., K)``."""
+        lead = pixels.shape[:-3]
+        return self._quantise(self._encode(pixels.reshape(-1, *pixels.shape[-3:]))).view(*lead, self.k)
+
+    def code_vectors(self, tokens: torch.Tensor) -> torch.Tensor:
+        return self.codebook(tokens)
+
+    # -- transformer -------------------------------------------------------------------------
+    def _sequence(self, tokens: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+        """Frames ``(B, T, K)`` and their actions ``(B, T, A)`` -> ``(B, T * (K + 1), dim)``."""
+        b, t, _ = tokens.shape
+        frame = self.token_embedding(tokens)  # (B, T, K, dim)
+        act = self.action_embedding(actions.to(frame.dtype)).unsqueeze(2)  # (B, T, 1, dim)
+        return torch.cat([frame, act], 2).reshape(b, t * (self.k + 1), -1)
+
+    def _logits(self, sequence: torch.Tensor) -> torch.Tensor:
+        n = sequence.shape[1]
+        mask = torch.ones(n, n, dtype=torch.bool, device=sequence.device).triu(1)  # True: may not attend
+        return self.head(self.transformer(sequence + self.positions[:, :n], mask=mask))
+
+    @torch.no_grad()
+    def generate(self, tokens: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+        """The next frame's tokens ``(B, K)`` after history ``tokens`` ``(B, T, K)`` with actions
+        ``(B, T, A)`` (the last one leads to the new frame), greedily, one token per pass."""
+        sequence = self._sequence(tokens, actions)
+        out = []
+        for _ in range(self.k):
+            nxt = self._logits(sequence)[:, -1].argmax(-1)  # (B,)
+            out.append(nxt)
+            sequence = torch.cat([sequence, self.token_embedding(nxt)[:, None]], 1)
+        return torch.stack(out, 1)
+
+    # -- training ----------------------------------------------------------------------------
+    def loss(self, pixels: torch.Tensor, action: torch.Tensor) -> dict[str, torch.Tensor]:
+        """Tokenizer (reconstruction + VQ) and next-token losses on a window ``(B, H+1, S, S, 3)``."""
+        b, t = pixels.shape[:2]
+        z = self._encode(pixels.flatten(0, 1))  # (B*(H+1), K, d)
+        ids = self._quantise(z.detach())
+        q = self.codebook(ids)
+        vq = F.mse_loss(q, z.detach()) + self.commitment * F.mse_loss(z, q.detach())
+        z_q = z + (q - z).detach()  # straight-through
+        reconstruction = F.mse_loss(self.decoder(z_q), to_unit(pixels.flatten(0, 1)))
+        tokens = ids.view(b, t, self.k)  # detached targets for the transformer
+        actions = torch.cat([action, torch.zeros_like(action[:, :1])], 1)  # the last frame has no action yet
+        logits = self._logits(self._sequence(tokens, actions)[:, :-1])  # position i predicts element i + 1
+        targets = self._sequence_targets(tokens)[:, 1:]
+        keep = targets >= 0  # frame tokens after the first frame; action slots and frame 0 are not targets
+        keep[:, : self.k] = False
+        prediction = F.cross_entropy(logits[keep], targets[keep])
+        loss = reconstruction + vq + prediction
+        accuracy = (logits[keep].argmax(-1) == targets[keep]).float().mean()
+        return {"loss": loss, "reconstruction_loss": reconstruction.detach(), "vq_loss": vq.detach(),
+                "token_loss": prediction.detach(), "token_accuracy": accuracy.detach()}
+
+    def _sequence_targets(self, tokens: torch.Tensor) -> torch.Tensor:
+        """Token id at every sequence element, -1 at action slots: ``(B, T * (K + 1))``."""
+        b, t, _ = tokens.shape
+        slots = torch.full((b, t, 1), -1, dtype=tokens.dtype, device=tokens.device)
+        return torch.cat([tokens, slots], 2).reshape(b, -1)
+
+
+class IrisEnv(ModelBasedEnvBase):
+    """The IRIS-style model as a TorchRL env. State: ``tokens`` ``(H, K)`` of the history frames,
+    ``actions`` ``(H, A)`` (the actions between them; the newest slot is a placeholder),
+    ``goal_vectors`` ``(K, code_dim)`` and ``goal_distance`` ``(1,)``; a step generates the next
+    frame's tokens and rewards the decrease of the goal distance.
+
+    Examples:
+        >>> from torchrl.envs.utils import check_env_specs
+        >>> wm = IrisWorldModel(frame_size=16, action_dim=2, history=2, grid=2, codes=8, code_dim=4, channels=4,
+        ...                     dim=8, depth=1, heads=2)
+        >>> check_env_specs(IrisEnv(wm, observer=None, low=-torch.ones(2), high=torch.ones(2)))
+    """
+
+    def __init__(self, model: IrisWorldModel, observer, low: torch.Tensor, high: torch.Tensor, device="cpu"):
+        # every function takes any leading batch dims: (..., H, K) tokens, (..., H, A) actions, (..., A) a
+        def with_action(actions, a):
+            return torch.cat([actions[..., :-1, :], a[..., None, :].to(actions)], -2)
+
+        def advance(tokens, actions, a, new_frame):
+            tokens = torch.cat([tokens[..., 1:, :], new_frame[..., None, :]], -2)
+            return tokens, torch.cat([with_action(actions, a)[..., 1:, :], torch.zeros_like(a[..., None, :])], -2)
+
+        def distance(tokens, goal):
+            return (model.code_vectors(tokens[..., -1, :]) - goal).pow(2).mean((-2, -1)).unsqueeze(-1)
+
+        class Step(nn.Module):
+            def forward(self, tokens, actions, a, goal, d):
+                lead, (h, k) = tokens.shape[:-2], tokens.shape[-2:]
+                seq_actions = with_action(actions, a)
+                new_frame = model.generate(tokens.reshape(-1, h, k), seq_actions.reshape(-1, h, a.shape[-1]))
+                tokens, actions = advance(tokens, actions, a, new_frame.view(*lead, k))
+                d_new = distance(tokens, goal)
+                return tokens, actions, d - d_new, d_new
+
+        super().__init__(TensorDictSequential(TensorDictModule(
+            Step(), in_keys=["tokens", "actions", "action", "goal_vectors", "goal_distance"],
+            out_keys=["tokens", "actions", "reward", "goal_distance"])), device=device, batch_size=torch.Size([]))
+        d, h, k = model.dims, model.history, model.k
+        self.observation_spec = Composite(
+            tokens=Bounded(0, d["codes"] - 1, (h, k), dtype=torch.int64), actions=Unbounded((h, d["action_dim"])),
+            goal_vectors=Unbounded((k, d["code_dim"])), goal_distance=Unbounded((1,)), shape=())
+        self.action_spec = Bounded(low.float(), high.float(), (low.numel(),))
+        self.reward_spec = Unbounded((1,))
+        self.model, self.observer, self._advance, self._distance = model, observer, advance, distance
+
+    @torch.no_grad()
+    def _tokens(self, obs) -> torch.Tensor:
+        pixels, _ = self.observer(obs["pixels"], obs["proprio"])
+        return self.model.tokenize(pixels.to(self.device))
+
+    def initial_state(self, observations, goal) -> TensorDict:
+        """History filled with the first observation; no actions yet."""
+        first = self._tokens(observations)  # (E, K)
+        tokens = first[:, None].expand(-1, self.model.history, -1).clone()
+        goal_vectors = self.model.code_vectors(self._tokens(goal)).detach()
+        actions = torch.zeros(len(first), self.model.history, self.action_spec.shape[-1], device=first.device)
+        return TensorDict({"tokens": tokens, "actions": actions, "goal_vectors": goal_vectors,
+                           "goal_distance": self._distance(tokens, goal_vectors).detach()}, batch_size=[len(first)])
+
+    def observe(self, state, action, observations) -> TensorDict:
+        """Shift the real new frame's tokens and the executed action into the history."""
+        tokens, actions = self._advance(state["tokens"], state["actions"], action, self._tokens(observations))
+        return state.clone().update({"tokens": tokens, "actions": actions,
+                                     "goal_distance": self._distance(tokens, state["goal_vectors"]).detach()})
+
+    def to_env_actions(self, tokens: torch.Tensor) -> torch.Tensor:
+        low, high = self.action_spec.space.low, self.action_spec.space.high
+        return self.observer.env_actions(torch.maximum(torch.minimum(tokens, high), low))
+
+    def _reset(self, tensordict=None, **kwargs):
+        keys = list(self.observation_spec.keys())
+        if tensordict is not None and all(k in tensordict.keys() for k in keys):
+            return tensordict.select(*keys).clone()
+        return self.observation_spec.zero()
+
+    def any_done(self, tensordict) -> bool:
+        return False
+
+    def maybe_reset(self, tensordict):
+        return tensordict
+
+
+class IrisEntry(ModelEntry):
+    """Builds, trains and plans with :class:`IrisWorldModel` (pixel inputs).
+
+    Examples:
+        >>> from dinowm_rl.models.registry import MODELS, ModelDims
+        >>> entry = MODELS.get("iris")
+        >>> model = entry.build(entry.options(grid=2, codes=8, code_dim=4, channels=4, dim=8, depth=1, heads=2),
+        ...                     ModelDims(frame_shape=(16, 16, 3), action_dim=2, proprio_dim=2), history=2)
+        >>> entry.from_config(entry.config_of(model)).dims == model.dims
+        True
+    """
+
+    name = "iris"
+    options = IrisOptions
+    inputs = "pixels"
+
+    def build(self, options: IrisOptions, dims: ModelDims, history: int) -> IrisWorldModel:
+        return IrisWorldModel(dims.frame_shape[0], dims.action_dim, history, options.grid, options.codes,
+                              options.code_dim, options.channels, options.dim, options.depth, options.heads,
+                              options.commitment)
+
+    def config_of(self, model: IrisWorldModel) -> dict:
+        return dict(model.dims)
+
+    def from_config(self, config: dict) -> IrisWorldModel:
+        return IrisWorldModel(**config)
+
+    def loss(self, model: IrisWorldModel, batch: TensorDictBase) -> dict[str, torch.Tensor]:
+        return model.loss(batch["frames"], batch["action"])
+
+    def model_env(self, model, observer, action_low, action_high, alpha, precision, device, max_batch=0,
+                  planning_cost="final"):
+        if planning_cost != "final":
+            raise ConfigError(f"eval.planning_cost={planning_cost!r}: model=iris supports only 'final'.")
+        return IrisEnv(model, observer, action_low, action_high, device)
+
+
+IRIS = IrisEntry()

@@ -1,0 +1,94 @@
+"""model=iris, the IRIS-style baseline: its losses train, tokens are predicted one by one, its model
+env is a valid TorchRL env, CEM lowers its goal distance, and its checkpoint rebuilds it."""
+import torch
+from tensordict import TensorDict
+from torchrl.envs.utils import check_env_specs
+from torchrl.modules import CEMPlanner
+
+from dinowm_rl.models.iris import IrisEnv, IrisWorldModel
+from helpers import DINOWM_SIZES, load_recipe, tiny_config
+
+
+def tiny_model(seed=0, history=2):
+    torch.manual_seed(seed)
+    return IrisWorldModel(frame_size=16, action_dim=2, history=history, grid=2, codes=16, code_dim=8, channels=8,
+                          dim=16, depth=1, heads=2)
+
+
+def test_training_steps_reduce_every_loss():
+    model = tiny_model()
+    g = torch.Generator().manual_seed(1)
+    pixels = torch.randint(0, 256, (6, 3, 16, 16, 3), dtype=torch.uint8, generator=g)
+    action = torch.randn(6, 2, 2, generator=g)
+    opt = torch.optim.Adam(model.parameters(), lr=3e-3)
+    first = model.loss(pixels, action)
+    for _ in range(40):
+        loss = model.loss(pixels, action)["loss"]
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    last = model.loss(pixels, action)
+    assert last["loss"] < 0.7 * first["loss"]
+    assert last["reconstruction_loss"] < first["reconstruction_loss"]
+
+
+def test_next_frame_tokens_are_generated_one_pass_per_token():
+    model = tiny_model().eval()
+    calls = []
+    handle = model.head.register_forward_hook(lambda *args: calls.append(1))
+    out = model.generate(torch.zeros(3, 2, 4, dtype=torch.long), torch.zeros(3, 2, 2))
+    handle.remove()
+    assert out.shape == (3, 4) and len(calls) == 4  # K = grid ** 2 = 4 transformer passes
+
+
+def test_the_token_mask_is_causal():
+    """Changing a later sequence element never changes an earlier position's logits."""
+    model = tiny_model().eval()
+    seq = torch.randn(1, 7, 16)
+    changed = seq.clone()
+    changed[0, 5] += 1.0
+    with torch.no_grad():
+        a, b = model._logits(seq), model._logits(changed)
+    assert torch.allclose(a[0, :5], b[0, :5], atol=1e-6) and not torch.allclose(a[0, 5:], b[0, 5:])
+
+
+def test_model_env_passes_check_env_specs():
+    check_env_specs(IrisEnv(tiny_model(), observer=None, low=-torch.ones(2), high=torch.ones(2)))
+
+
+def test_cem_lowers_the_goal_distance_to_a_reachable_goal():
+    model = tiny_model(history=1).eval()
+    env = IrisEnv(model, observer=None, low=-torch.ones(2), high=torch.ones(2))
+    with torch.no_grad():
+        start = torch.zeros(1, 1, 4, dtype=torch.long)
+        goal = model.generate(start, torch.full((1, 1, 2), 0.9))
+        for a in (-0.7,):
+            goal = model.generate(goal[:, None], torch.full((1, 1, 2), a))
+        goal_vectors = model.code_vectors(goal)
+    state = TensorDict({"tokens": start, "actions": torch.zeros(1, 1, 2), "goal_vectors": goal_vectors,
+                        "goal_distance": (model.code_vectors(start[:, -1]) - goal_vectors).pow(2).mean((-2, -1))[:, None]},
+                       batch_size=[1])
+    assert state["goal_distance"].item() > 0  # seeded: the goal is two generated frames away from the start
+    planner = CEMPlanner(env, planning_horizon=2, optim_steps=4, num_candidates=32, top_k=4)
+    torch.manual_seed(0)
+    best = state["goal_distance"].item()
+    with torch.no_grad():
+        after = state.clone()
+        for _ in range(2):
+            action = planner(after.clone())["action"]
+            after = env.step(after.clone().set("action", action))["next"].select(*state.keys())
+            best = min(best, after["goal_distance"].item())
+    assert best < state["goal_distance"].item()
+
+
+def test_trains_and_plans_through_the_recipe_and_rebuilds_from_its_checkpoint(tmp_path):
+    recipe = load_recipe("dinowm")
+    overrides = ["env=point", "model=iris", "model.grid=2", "model.codes=16", "model.code_dim=8", "model.channels=8",
+                 "model.dim=16", "model.depth=1", "model.heads=2", "eval.video_episodes=0"]
+    results = recipe.run(tiny_config(tmp_path, *overrides, drop=DINOWM_SIZES))
+    payload = torch.load(tmp_path / "run" / "checkpoints" / "last.pt", weights_only=True)
+    assert payload["model_name"] == "iris" and payload["world_model_config"]["grid"] == 2
+    assert "val_token_accuracy" in payload["epoch_log"][-1]
+    assert results["n_episodes"] == 2 and 0 <= results["success_rate"] <= 1
+    again = recipe.run(tiny_config(tmp_path, *overrides, "stages=[evaluate]", drop=DINOWM_SIZES))
+    assert again["episodes"] == results["episodes"]
