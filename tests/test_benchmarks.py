@@ -131,3 +131,11 @@ def test_train_speed_prints_json(capsys):
         assert out[key] > 0, key
     assert out["patches"] == 4 and out["size"] == "quick"
     assert out["speedup_vs_reference"] == out["reference_seconds_per_step"] / out["seconds_per_step"]
+
+
+def test_model_speed_prints_json_per_model(capsys):
+    out = load("model_speed").main(["--models", "tdmpc2,iris", "--env", "point", "--batch", "2", "--steps", "1",
+                                    "--override", "env.render_size=16", "--override", "model.history=1"])
+    assert last_json(capsys)["models"].keys() == {"tdmpc2", "iris"}
+    for row in out["models"].values():
+        assert row["params"] > 0 and row["samples_per_s"] > 0 and row["frame_shape"] == [16, 16, 3]
