@@ -1,7 +1,7 @@
 """World models compared across envs: the paper's Table 1 layout (rows: models, columns: envs).
 
-    python recipes/baseline_comparison.py                                  # dinowm, tdmpc2, iris on pusht, quick
-    python recipes/baseline_comparison.py --models dinowm,tdmpc2,iris --envs pusht,wall,pointmaze
+    python recipes/baseline_comparison.py                                  # all four models on pusht, quick
+    python recipes/baseline_comparison.py --models dinowm,dreamerv3 --envs pusht,wall,pointmaze
     python recipes/baseline_comparison.py --envs wall preset=paper         # GPU sizes
 
 Every (model, env) cell is a normal run of the main recipe (``recipes/dinowm.py`` ``run()``) with
@@ -15,7 +15,7 @@ an upper bound), measured once per env with the first model. Each figure is the 
 Writes ``baseline_comparison.md``, ``.csv`` and ``.json`` in ``out_dir`` (default
 ``runs/baselines-${preset.name}-seed${seed}``).
 
-A model not registered yet (``dreamerv3``) is refused naming the registered ones.
+An unknown model name is refused naming the registered ones (dinowm, dreamerv3, iris, tdmpc2).
 """
 from __future__ import annotations
 
@@ -52,7 +52,7 @@ def headline(results: dict) -> float:
 def run(models: list[str], envs: list[str], overrides: list[str] = ()) -> list[dict]:
     """Run every (model, env) cell; returns the table rows (also written to out_dir)."""
     for name in models:
-        MODELS.get(name)  # an unknown (or not yet built) model fails here, naming the registered ones
+        MODELS.get(name)  # an unknown model fails here, naming the registered ones
     logging.getLogger("torchrl").setLevel(logging.WARNING)
     overrides = list(overrides)
     if not any(o.startswith("out_dir=") for o in overrides):
@@ -114,7 +114,7 @@ def run(models: list[str], envs: list[str], overrides: list[str] = ()) -> list[d
 def main(argv: list[str]) -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0],
                                      epilog="Other arguments are Hydra overrides of the main recipe's config.")
-    parser.add_argument("--models", default="dinowm,tdmpc2,iris", help="comma-separated MODELS names")
+    parser.add_argument("--models", default="dinowm,dreamerv3,tdmpc2,iris", help="comma-separated MODELS names")
     parser.add_argument("--envs", default="pusht", help="comma-separated ENVS names")
     args, rest = parser.parse_known_args(argv)
     logging.basicConfig(level=logging.INFO, format="[%(asctime)s][%(name)s][%(levelname)s] - %(message)s")

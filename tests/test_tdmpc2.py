@@ -100,8 +100,9 @@ def test_baseline_comparison_writes_models_by_envs_with_the_reference_rows(tmp_p
     assert (tmp_path / "data-point").is_dir()  # one dataset per env, shared by the models
 
 
-def test_baseline_comparison_refuses_an_unbuilt_model(tmp_path):
+def test_baseline_comparison_refuses_an_unknown_model_naming_the_registered_ones(tmp_path):
     from dinowm_rl.errors import UnknownNameError
 
-    with pytest.raises(UnknownNameError, match="tdmpc2"):
-        load_recipe("baseline_comparison").run(["dreamerv3"], ["point"], [f"out_dir={tmp_path}/cmp"])
+    with pytest.raises(UnknownNameError, match="dreamerv3, iris, tdmpc2"):
+        load_recipe("baseline_comparison").run(["planet"], ["point"], [f"out_dir={tmp_path}/cmp"])
+    assert not (tmp_path / "cmp").exists()

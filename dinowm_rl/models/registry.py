@@ -81,6 +81,7 @@ MODELS: Registry[ModelEntry] = Registry("model")
 MODELS.add_lazy("dinowm", "dinowm_rl.models.dinowm:DINOWM")
 MODELS.add_lazy("tdmpc2", "dinowm_rl.models.tdmpc2:TDMPC2")
 MODELS.add_lazy("iris", "dinowm_rl.models.iris:IRIS")
+MODELS.add_lazy("dreamerv3", "dinowm_rl.models.dreamerv3:DREAMERV3")
 
 
 def model_entry(name: str) -> ModelEntry:

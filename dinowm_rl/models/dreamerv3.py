@@ -1,0 +1,239 @@
+"""The `MODELS` entry ``dreamerv3``: a DreamerV3-style RSSM world model as a baseline.
+
+Built from TorchRL's DreamerV3 pieces (``torchrl.modules.models.model_based``):
+``DreamerV3ImageEncoder`` and ``DreamerV3ImageDecoder`` (RMS-normalised conv stacks),
+``RSSMPriorV3`` (GRU belief + categorical prior) and ``RSSMPosteriorV3`` (categorical posterior
+from the belief and the observation embedding), and ``torchrl.objectives.categorical_kl_balanced``
+(KL balancing with free bits). Trained reward-free on the same windows: reconstruction of every
+frame from ``[stochastic state, belief]`` plus the balanced KL between posterior and prior.
+
+What had to be added, and why: TorchRL's ``DreamerV3ModelLoss`` expects a reward head and its
+own key layout around a collector's tensordicts; here there is no reward, so the two loss terms
+are assembled in :meth:`DreamerV3WorldModel.loss` (a few lines), and the proprio is appended to
+the image embedding (the posterior sees it; the decoder reconstructs only pixels). Planning
+needs a deterministic imagination: the prior's most likely class per categorical (one-hot
+argmax) is fed back instead of a sample. The planning cost is the mean squared difference
+between the predicted prior's class probabilities and the goal image's posterior probabilities
+(the goal encoded from an empty belief), ``eval.planning_cost=final``.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import torch
+import torch.nn.functional as F
+from tensordict import TensorDict, TensorDictBase
+from tensordict.nn import TensorDictModule, TensorDictSequential
+from torch import nn
+from torchrl.data import Bounded, Composite, Unbounded
+from torchrl.envs import ModelBasedEnvBase
+from torchrl.modules.models.model_based import (DreamerV3ImageDecoder, DreamerV3ImageEncoder, RSSMPosteriorV3,
+                                                RSSMPriorV3)
+from torchrl.objectives.dreamer_v3 import categorical_kl_balanced
+
+from dinowm_rl.config import POSITIVE, Checked, check_that
+from dinowm_rl.errors import ConfigError
+from dinowm_rl.models.registry import ModelDims, ModelEntry
+
+
+@dataclass
+class DreamerV3Options(Checked):
+    """`model=dreamerv3` options (a small DreamerV3: fits a 2-core CPU at the quick preset)."""
+
+    _prefix = "model"
+    depth: int = field(default=16, metadata=POSITIVE)  # conv base width: stage i has depth * (i + 1) channels
+    stages: int = field(default=4, metadata=POSITIVE)  # stride-2 conv stages; frames divisible by 2 ** stages
+    rnn_hidden_dim: int = field(default=256, metadata=POSITIVE)  # GRU belief
+    hidden_dim: int = field(default=256, metadata=POSITIVE)  # prior / posterior MLP width
+    categoricals: int = field(default=16, metadata=POSITIVE)  # stochastic state: categoricals x classes
+    classes: int = field(default=16, metadata=POSITIVE)
+    kl_alpha: float = field(default=0.8, metadata=check_that(lambda v: 0 <= v <= 1, "in [0, 1]"))  # KL balancing
+    free_bits: float = field(default=1.0, metadata=check_that(lambda v: v >= 0, ">= 0"))  # nats per categorical
+
+
+class DreamerV3WorldModel(nn.Module):
+    """Encoder, RSSM prior/posterior and decoder from TorchRL (see the module doc).
+
+    Examples:
+        >>> wm = DreamerV3WorldModel(frame_size=16, proprio_dim=2, action_dim=3, depth=4, stages=2,
+        ...                          rnn_hidden_dim=8, hidden_dim=8, categoricals=2, classes=3)
+        >>> out = wm.loss(torch.zeros(2, 3, 16, 16, 3, dtype=torch.uint8), torch.zeros(2, 3, 2), torch.zeros(2, 2, 3))
+        >>> sorted(out)
+        ['kl_loss', 'loss', 'reconstruction_loss']
+    """
+
+    def __init__(self, frame_size: int, proprio_dim: int, action_dim: int, depth: int = 16, stages: int = 4,
+                 rnn_hidden_dim: int = 256, hidden_dim: int = 256, categoricals: int = 16, classes: int = 16,
+                 kl_alpha: float = 0.8, free_bits: float = 1.0):
+        super().__init__()
+        if frame_size % (2**stages):
+            raise ConfigError(f"model=dreamerv3 with model.stages={stages} needs frames divisible by {2 ** stages}, "
+                              f"got env.render_size={frame_size}; change model.stages or env.render_size.")
+        self.dims = dict(frame_size=frame_size, proprio_dim=proprio_dim, action_dim=action_dim, depth=depth,
+                         stages=stages, rnn_hidden_dim=rnn_hidden_dim, hidden_dim=hidden_dim,
+                         categoricals=categoricals, classes=classes, kl_alpha=kl_alpha, free_bits=free_bits)
+        mults = tuple(range(1, stages + 1))
+        self.encoder = DreamerV3ImageEncoder(depth=depth, mults=mults)
+        with torch.no_grad():
+            embed = self.encoder(torch.zeros(1, 3, frame_size, frame_size)).shape[-1]
+        self.stoch = categoricals * classes
+        self.categoricals, self.classes = categoricals, classes
+        self.prior = RSSMPriorV3(hidden_dim=hidden_dim, rnn_hidden_dim=rnn_hidden_dim, num_categoricals=categoricals,
+                                 num_classes=classes, action_dim=action_dim)
+        self.posterior = RSSMPosteriorV3(hidden_dim=hidden_dim, num_categoricals=categoricals, num_classes=classes,
+                                         rnn_hidden_dim=rnn_hidden_dim, obs_embed_dim=embed + proprio_dim)
+        self.decoder = DreamerV3ImageDecoder(self.stoch + rnn_hidden_dim, (3, frame_size, frame_size), depth=depth,
+                                             mults=mults, num_blocks=1)
+        self.rnn_hidden_dim, self.kl_alpha, self.free_bits = rnn_hidden_dim, kl_alpha, free_bits
+
+    def embed(self, pixels: torch.Tensor, proprio: torch.Tensor) -> torch.Tensor:
+        """``(..., S, S, 3)`` uint8 frames and normalised proprio -> observation embeddings."""
+        image = pixels.movedim(-1, -3)  # (..., 3, S, S), uint8: the encoder scales it
+        return torch.cat([self.encoder(image), proprio.to(torch.float32)], -1)
+
+    def initial(self, batch_shape, device) -> tuple[torch.Tensor, torch.Tensor]:
+        """Empty stochastic state and belief."""
+        return (torch.zeros(*batch_shape, self.stoch, device=device),
+                torch.zeros(*batch_shape, self.rnn_hidden_dim, device=device))
+
+    def one_hot_mode(self, logits: torch.Tensor) -> torch.Tensor:
+        """``(..., categoricals, classes)`` logits -> the most likely classes, one-hot, flat."""
+        return F.one_hot(logits.argmax(-1), self.classes).to(logits.dtype).flatten(-2)
+
+    def probabilities(self, logits: torch.Tensor) -> torch.Tensor:
+        return logits.softmax(-1).flatten(-2)
+
+    def loss(self, pixels: torch.Tensor, proprio: torch.Tensor, action: torch.Tensor) -> dict[str, torch.Tensor]:
+        """Reconstruction + balanced KL over a window ``(B, H+1, ...)`` with ``H`` action tokens."""
+        b, t = pixels.shape[:2]
+        embeddings = self.embed(pixels, proprio)  # (B, H+1, e)
+        state, belief = self.initial((b,), pixels.device)
+        actions = torch.cat([torch.zeros_like(action[:, :1]), action], 1)  # no action before the first frame
+        features, kl = [], 0.0
+        for i in range(t):
+            prior_logits, _, belief = self.prior(state, belief, actions[:, i])
+            posterior_logits, state = self.posterior(belief, embeddings[:, i])
+            kl = kl + categorical_kl_balanced(posterior_logits, prior_logits, self.kl_alpha, self.free_bits)
+            features.append(torch.cat([state, belief], -1))
+        decoded = self.decoder(torch.stack(features, 1))  # (B, H+1, 3, S, S)
+        reconstruction = F.mse_loss(decoded, pixels.movedim(-1, -3).float() / 255.0)
+        kl = kl / t
+        return {"loss": reconstruction + kl, "reconstruction_loss": reconstruction.detach(), "kl_loss": kl.detach()}
+
+
+class DreamerV3Env(ModelBasedEnvBase):
+    """The DreamerV3-style model as a TorchRL env: state ``belief`` (R,), ``stoch`` (one-hot, C*K),
+    ``goal_probs`` (C*K) and ``goal_distance`` (1,); a step runs the prior with the action and keeps
+    its most likely classes; reward = decrease of the goal distance.
+
+    Examples:
+        >>> from torchrl.envs.utils import check_env_specs
+        >>> wm = DreamerV3WorldModel(frame_size=16, proprio_dim=2, action_dim=3, depth=4, stages=2,
+        ...                          rnn_hidden_dim=8, hidden_dim=8, categoricals=2, classes=3)
+        >>> check_env_specs(DreamerV3Env(wm, observer=None, low=-torch.ones(3), high=torch.ones(3)))
+    """
+
+    def __init__(self, model: DreamerV3WorldModel, observer, low: torch.Tensor, high: torch.Tensor, device="cpu"):
+        class Step(nn.Module):
+            def forward(self, stoch, belief, a, goal, d):
+                lead = stoch.shape[:-1]  # the GRU cell takes one batch dim: flatten (episodes, candidates)
+                logits, _, belief = model.prior(stoch.reshape(-1, stoch.shape[-1]), belief.reshape(-1, belief.shape[-1]),
+                                                a.reshape(-1, a.shape[-1]))
+                logits, belief = logits.view(*lead, *logits.shape[-2:]), belief.view(*lead, -1)
+                d_new = (model.probabilities(logits) - goal).pow(2).mean(-1, keepdim=True)
+                return model.one_hot_mode(logits), belief, d - d_new, d_new
+
+        super().__init__(TensorDictSequential(TensorDictModule(
+            Step(), in_keys=["stoch", "belief", "action", "goal_probs", "goal_distance"],
+            out_keys=["stoch", "belief", "reward", "goal_distance"])), device=device, batch_size=torch.Size([]))
+        self.observation_spec = Composite(stoch=Unbounded((model.stoch,)), belief=Unbounded((model.rnn_hidden_dim,)),
+                                          goal_probs=Unbounded((model.stoch,)), goal_distance=Unbounded((1,)), shape=())
+        self.action_spec = Bounded(low.float(), high.float(), (low.numel(),))
+        self.reward_spec = Unbounded((1,))
+        self.model, self.observer = model, observer
+
+    @torch.no_grad()
+    def _posterior(self, obs, stoch, belief, action) -> tuple[torch.Tensor, torch.Tensor]:
+        """One filtering step on a real observation: posterior logits and the new belief."""
+        pixels, proprio = self.observer(obs["pixels"], obs["proprio"])
+        _, _, belief = self.model.prior(stoch, belief, action)
+        logits, _ = self.model.posterior(belief, self.model.embed(pixels.to(self.device), proprio))
+        return logits, belief
+
+    @torch.no_grad()
+    def initial_state(self, observations, goal) -> TensorDict:
+        """Filter the first observation (and, separately, the goal image) from an empty state."""
+        n = observations["pixels"].shape[0]
+        stoch, belief = self.model.initial((n,), self.device)
+        no_action = torch.zeros(n, self.action_spec.shape[-1], device=self.device)
+        logits, belief = self._posterior(observations, stoch, belief, no_action)
+        goal_logits, _ = self._posterior(goal, stoch, torch.zeros_like(belief), no_action)
+        goal_probs = self.model.probabilities(goal_logits)
+        probs = self.model.probabilities(logits)
+        return TensorDict({"stoch": self.model.one_hot_mode(logits), "belief": belief, "goal_probs": goal_probs,
+                           "goal_distance": (probs - goal_probs).pow(2).mean(-1, keepdim=True)}, batch_size=[n])
+
+    @torch.no_grad()
+    def observe(self, state, action, observations) -> TensorDict:
+        """Filter the real observation after the executed ``action``."""
+        logits, belief = self._posterior(observations, state["stoch"], state["belief"], action.to(self.device))
+        probs = self.model.probabilities(logits)
+        return state.clone().update({"stoch": self.model.one_hot_mode(logits), "belief": belief,
+                                     "goal_distance": (probs - state["goal_probs"]).pow(2).mean(-1, keepdim=True)})
+
+    def to_env_actions(self, tokens: torch.Tensor) -> torch.Tensor:
+        low, high = self.action_spec.space.low, self.action_spec.space.high
+        return self.observer.env_actions(torch.maximum(torch.minimum(tokens, high), low))
+
+    def _reset(self, tensordict=None, **kwargs):
+        keys = list(self.observation_spec.keys())
+        if tensordict is not None and all(k in tensordict.keys() for k in keys):
+            return tensordict.select(*keys).clone()
+        return self.observation_spec.zero()
+
+    def any_done(self, tensordict) -> bool:
+        return False
+
+    def maybe_reset(self, tensordict):
+        return tensordict
+
+
+class DreamerV3Entry(ModelEntry):
+    """Builds, trains and plans with :class:`DreamerV3WorldModel` (pixel inputs).
+
+    Examples:
+        >>> from dinowm_rl.models.registry import MODELS, ModelDims
+        >>> entry = MODELS.get("dreamerv3")
+        >>> model = entry.build(entry.options(depth=4, stages=2, rnn_hidden_dim=8, hidden_dim=8, categoricals=2,
+        ...                                   classes=3), ModelDims(frame_shape=(16, 16, 3), action_dim=3,
+        ...                                                         proprio_dim=2), history=2)
+        >>> entry.from_config(entry.config_of(model)).dims == model.dims
+        True
+    """
+
+    name = "dreamerv3"
+    options = DreamerV3Options
+    inputs = "pixels"
+
+    def build(self, options: DreamerV3Options, dims: ModelDims, history: int) -> DreamerV3WorldModel:
+        return DreamerV3WorldModel(dims.frame_shape[0], dims.proprio_dim, dims.action_dim, options.depth,
+                                   options.stages, options.rnn_hidden_dim, options.hidden_dim, options.categoricals,
+                                   options.classes, options.kl_alpha, options.free_bits)
+
+    def config_of(self, model: DreamerV3WorldModel) -> dict:
+        return dict(model.dims)
+
+    def from_config(self, config: dict) -> DreamerV3WorldModel:
+        return DreamerV3WorldModel(**config)
+
+    def loss(self, model: DreamerV3WorldModel, batch: TensorDictBase) -> dict[str, torch.Tensor]:
+        return model.loss(batch["frames"], batch["proprio"], batch["action"])
+
+    def model_env(self, model, observer, action_low, action_high, alpha, precision, device, max_batch=0,
+                  planning_cost="final"):
+        if planning_cost != "final":
+            raise ConfigError(f"eval.planning_cost={planning_cost!r}: model=dreamerv3 supports only 'final'.")
+        return DreamerV3Env(model, observer, action_low, action_high, device)
+
+
+DREAMERV3 = DreamerV3Entry()

@@ -1,0 +1,82 @@
+"""model=dreamerv3, the DreamerV3-style baseline from TorchRL's RSSM pieces: its loss trains, its
+model env is a valid TorchRL env, CEM lowers its goal distance, its checkpoint rebuilds it."""
+import pytest
+import torch
+from tensordict import TensorDict
+from torchrl.envs.utils import check_env_specs
+from torchrl.modules import CEMPlanner
+
+from dinowm_rl.errors import ConfigError
+from dinowm_rl.models.dreamerv3 import DreamerV3Env, DreamerV3WorldModel
+from helpers import DINOWM_SIZES, load_recipe, tiny_config
+
+
+def tiny_model(seed=0):
+    torch.manual_seed(seed)
+    return DreamerV3WorldModel(frame_size=16, proprio_dim=2, action_dim=3, depth=4, stages=2, rnn_hidden_dim=16,
+                               hidden_dim=16, categoricals=4, classes=4)
+
+
+def test_training_steps_reduce_the_loss():
+    model = tiny_model()
+    g = torch.Generator().manual_seed(1)
+    pixels = torch.randint(0, 256, (6, 3, 16, 16, 3), dtype=torch.uint8, generator=g)
+    proprio, action = torch.randn(6, 3, 2, generator=g), torch.randn(6, 2, 3, generator=g)
+    opt = torch.optim.Adam(model.parameters(), lr=3e-3)
+    first = model.loss(pixels, proprio, action)
+    for _ in range(40):
+        loss = model.loss(pixels, proprio, action)["loss"]
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    last = model.loss(pixels, proprio, action)
+    assert last["reconstruction_loss"] < 0.7 * first["reconstruction_loss"] and last["loss"] < first["loss"]
+
+
+def test_model_env_passes_check_env_specs():
+    check_env_specs(DreamerV3Env(tiny_model(), observer=None, low=-torch.ones(3), high=torch.ones(3)))
+
+
+def test_cem_lowers_the_goal_distance_to_a_reachable_goal():
+    model = tiny_model().eval()
+    env = DreamerV3Env(model, observer=None, low=-torch.ones(3), high=torch.ones(3))
+    stoch, belief = model.initial((1,), "cpu")
+    with torch.no_grad():
+        goal_stoch, goal_belief = stoch, belief
+        for a in (0.9, -0.8, 0.7):  # the goal: the prior's mode three known tokens away
+            logits, _, goal_belief = model.prior(goal_stoch, goal_belief, torch.full((1, 3), a))
+            goal_stoch = model.one_hot_mode(logits)
+        goal = model.probabilities(logits)
+        start_logits, _, start_belief = model.prior(stoch, belief, torch.zeros(1, 3))
+    state = TensorDict({"stoch": model.one_hot_mode(start_logits), "belief": start_belief, "goal_probs": goal,
+                        "goal_distance": (model.probabilities(start_logits) - goal).pow(2).mean(-1, keepdim=True)},
+                       batch_size=[1])
+    assert state["goal_distance"].item() > 0
+    planner = CEMPlanner(env, planning_horizon=3, optim_steps=5, num_candidates=64, top_k=8)
+    torch.manual_seed(0)
+    best = state["goal_distance"].item()
+    with torch.no_grad():
+        after = state.clone()
+        for _ in range(3):
+            action = planner(after.clone())["action"]
+            after = env.step(after.clone().set("action", action))["next"].select(*state.keys())
+            best = min(best, after["goal_distance"].item())
+    assert best < 0.7 * state["goal_distance"].item()
+
+
+def test_frames_that_the_stages_cannot_halve_are_refused():
+    with pytest.raises(ConfigError, match="model.stages"):
+        DreamerV3WorldModel(frame_size=28, proprio_dim=2, action_dim=3, stages=3)
+
+
+def test_trains_and_plans_through_the_recipe_and_rebuilds_from_its_checkpoint(tmp_path):
+    recipe = load_recipe("dinowm")
+    overrides = ["env=point", "model=dreamerv3", "model.depth=4", "model.stages=2", "model.rnn_hidden_dim=16",
+                 "model.hidden_dim=16", "model.categoricals=4", "model.classes=4", "eval.video_episodes=0"]
+    results = recipe.run(tiny_config(tmp_path, *overrides, drop=DINOWM_SIZES))
+    payload = torch.load(tmp_path / "run" / "checkpoints" / "last.pt", weights_only=True)
+    assert payload["model_name"] == "dreamerv3" and payload["world_model_config"]["categoricals"] == 4
+    assert "val_kl_loss" in payload["epoch_log"][-1]
+    assert results["n_episodes"] == 2 and 0 <= results["success_rate"] <= 1
+    again = recipe.run(tiny_config(tmp_path, *overrides, "stages=[evaluate]", drop=DINOWM_SIZES))
+    assert again["episodes"] == results["episodes"]
