@@ -126,7 +126,6 @@ def main(argv: list[str] | None = None) -> dict:
         "peak_memory_bytes": peak_memory_bytes(device),
     }
     reference_times, joint_times = [], []
-    joint = None  # the joint step, with --with-decoder
     if args.with_decoder:  # decoder.joint=true: the decoder trained in our step, on cached latents
         from tensordict import TensorDict
 
@@ -171,7 +170,7 @@ def main(argv: list[str] | None = None) -> dict:
     # alternate the variants, one step each per round, so that a change of load hits all alike
     for _ in range(args.steps):
         ours_times.append(timed_step(ours, device))
-        if joint is not None:
+        if args.with_decoder:
             joint_times.append(timed_step(joint, device))
         if not args.no_reference:
             reference_times.append(timed_step(reference, device))
