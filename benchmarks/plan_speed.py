@@ -34,26 +34,16 @@ import time
 from pathlib import Path
 
 import torch
-from torch.utils._python_dispatch import TorchDispatchMode
-from torch.utils.flop_counter import flop_registry, register_flop_formula, sdpa_flop_count
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))  # reference_style.py, also when imported by tests
 
 from dinowm_rl import DinoWMEnv, DinoWorldModel, WorldModelConfig  # noqa: E402
 from dinowm_rl.encoders import make_encoder  # noqa: E402
+from dinowm_rl.evaluation.flops import count_flops  # noqa: E402
 from dinowm_rl.model_env import precision_context  # noqa: E402
 from dinowm_rl.planners import PLANNERS, make_planner  # noqa: E402
 from dinowm_rl.runtime import malloc_tuned, reexec_with_tuned_malloc  # noqa: E402
 from reference_style import ReferenceStyleEnv  # noqa: E402
-
-
-# FlopCounterMode knows the CUDA fused-attention ops but not the CPU one: count it the same way.
-if not hasattr(torch.ops.aten._scaled_dot_product_flash_attention_for_cpu, "_dinowm_flops"):
-    @register_flop_formula(torch.ops.aten._scaled_dot_product_flash_attention_for_cpu, get_raw=True)
-    def _cpu_flash_attention_flops(query, key, value, *args, out_val=None, **kwargs):
-        return sdpa_flop_count(query.shape, key.shape, value.shape)
-
-    torch.ops.aten._scaled_dot_product_flash_attention_for_cpu._dinowm_flops = True
 
 
 def sync(device):
@@ -73,33 +63,6 @@ def timed(fn, device, repeats, warmup=True):
         sync(device)
         times.append(time.perf_counter() - t)
     return min(times), sum(times) / len(times)
-
-
-class _FlopCount(TorchDispatchMode):
-    """FlopCounterMode's counting (its formula registry, composite ops decomposed) without its module
-    tracker, which fails on modules run under no_grad with inputs that require grad (gd's last scoring)."""
-
-    total = 0
-
-    def __torch_dispatch__(self, func, types, args=(), kwargs=None):
-        kwargs = kwargs or {}
-        formula = flop_registry.get(func._overloadpacket)
-        if formula is None and func is not torch.ops.prim.device.default:
-            with self:
-                out = func.decompose(*args, **kwargs)
-            if out is not NotImplemented:
-                return out
-        out = func(*args, **kwargs)
-        if formula is not None:
-            self.total += formula(*args, **kwargs, out_val=out)
-        return out
-
-
-def count_flops(fn) -> int:
-    """FLOPs of ``fn()`` as torch.utils.flop_counter counts them (matmuls, convolutions, attention)."""
-    with _FlopCount() as counter:
-        fn()
-    return counter.total
 
 
 @torch.no_grad()

@@ -5,7 +5,10 @@
 
 Trains (or reuses) the world model of the usual recipe in ``out_dir``, then evaluates every row
 on the same episodes (``eval.seed``) and budget, and writes ``planner_comparison.md`` and
-``planner_comparison.csv`` in ``out_dir``: success rate, seconds per plan, plans per episode.
+``planner_comparison.csv`` in ``out_dir``: success rate, seconds per plan, plans per episode and
+planning FLOPs per episode (counted by ``dinowm_rl.evaluation.flops`` on the first episode, planned
+once more apart from the timed run: every model call of the planner plus the encoding of each
+observation and of the goal).
 Rows: the paper's open-loop "CEM" and "GD" and its "MPC" (CEM replanning after every token),
 then iCEM, MPPI and GD with MPC, then random actions, doing nothing, and the oracle (CEM in the
 real simulator, which uses simulator state: an upper bound, not a result of the method).
@@ -28,6 +31,8 @@ from dinowm import run as run_recipe  # noqa: E402
 from dinowm_rl import pipeline  # noqa: E402
 from dinowm_rl.config import resolve_device, validate_config  # noqa: E402
 from dinowm_rl.errors import DinoWMError  # noqa: E402
+from dinowm_rl.evaluation.flops import count_flops  # noqa: E402
+from dinowm_rl.evaluation.setup import prepare_evaluation  # noqa: E402
 from dinowm_rl.evaluation.tables import Column, write_tables  # noqa: E402
 from dinowm_rl.runtime import reexec_with_tuned_malloc  # noqa: E402
 
@@ -74,26 +79,39 @@ def run(cfg: DictConfig) -> list[dict]:
         plans = 1 if mode == "open_loop" else -(-(ev.budget // fs) // ev.actions_per_plan)  # per episode
         table.append({"row": label, "planner": planner["name"], "mode": mode, "success_rate": r["success_rate"],
                       "seconds_per_plan": r["plan_seconds"] / (batches * plans), "plans_per_episode": plans,
+                      "flops_per_episode": episode_flops(row, encoder, device, dataset),
                       "n_episodes": r["n_episodes"], "planner_options": planner})
         if baselines:
             extra = [("random actions", r["random_success_rate"]), ("do nothing", r["do_nothing_success_rate"]),
                      ("oracle: CEM in the simulator (uses simulator state)", r["oracle_success_rate"])]
     for label, rate in extra:
         table.append({"row": label, "planner": "-", "mode": "mpc", "success_rate": rate, "seconds_per_plan": None,
-                      "plans_per_episode": None, "n_episodes": ev.n_episodes, "planner_options": {}})
+                      "plans_per_episode": None, "flops_per_episode": None, "n_episodes": ev.n_episodes,
+                      "planner_options": {}})
     write_planner_tables(out, table, settings)
     return table
 
 
+def episode_flops(row, encoder, device, dataset) -> int:
+    """Planning FLOPs of the row's first episode, planned once more under the FLOP counter."""
+    setup = prepare_evaluation(row, encoder, device, dataset)
+    setup.episodes = setup.episodes[:1]
+    return count_flops(lambda: setup.run(setup.planner, "count FLOPs", setup.planning_env))
+
+
 COLUMNS = [Column("row", "row"), Column("success", "success_rate", "{:.2f}"),
-           Column("seconds per plan", "seconds_per_plan", "{:.2f}"), Column("plans per episode", "plans_per_episode")]
-CSV_KEYS = ["row", "planner", "mode", "success_rate", "seconds_per_plan", "plans_per_episode", "n_episodes"]
+           Column("seconds per plan", "seconds_per_plan", "{:.2f}"), Column("plans per episode", "plans_per_episode"),
+           Column("GFLOP per episode", "gflops_per_episode", "{:.1f}")]
+CSV_KEYS = ["row", "planner", "mode", "success_rate", "seconds_per_plan", "plans_per_episode", "flops_per_episode",
+            "n_episodes"]
 
 
 def write_planner_tables(out: Path, table: list[dict], settings) -> None:
     """``planner_comparison.md`` / ``.csv`` / ``.json`` in ``out`` (each written whole, then renamed)."""
     head = f"Planners on {settings.env.name}, preset {settings.preset.name}, {settings.eval.n_episodes} episodes " \
            f"(eval.seed={settings.eval.seed}), budget {settings.eval.budget} env steps\n\n"
+    for row in table:
+        row["gflops_per_episode"] = row["flops_per_episode"] / 1e9 if row.get("flops_per_episode") else None
     paths = write_tables(out, "planner_comparison", head, COLUMNS, table, csv_keys=CSV_KEYS)
     log.info("planner comparison written to %s", paths["md"])
 

@@ -117,3 +117,7 @@ def test_planner_comparison_recipe_writes_the_table(tmp_path):
     md = (tmp_path / "run" / "planner_comparison.md").read_text()
     assert "| iCEM (MPC) |" in md and "| MPPI (MPC) |" in md
     assert (tmp_path / "run" / "planner_comparison.csv").read_text().startswith("row,planner,mode,success_rate")
+    flops = {r["row"]: r["flops_per_episode"] for r in table}
+    assert all(flops[r] > 0 for r in rows[:6]) and flops["do nothing"] is None and "GFLOP per episode" in md
+    # MPC replans after each of the 2 budget tokens; open loop plans once: more FLOPs per episode
+    assert flops["MPC (torchrl CEM)"] > flops["CEM (open loop)"]
