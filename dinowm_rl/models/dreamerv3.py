@@ -23,16 +23,15 @@ from dataclasses import dataclass, field
 import torch
 import torch.nn.functional as F
 from tensordict import TensorDict, TensorDictBase
-from tensordict.nn import TensorDictModule, TensorDictSequential
 from torch import nn
-from torchrl.data import Bounded, Composite, Unbounded
-from torchrl.envs import ModelBasedEnvBase
+from torchrl.data import Composite, Unbounded
 from torchrl.modules.models.model_based import (DreamerV3ImageDecoder, DreamerV3ImageEncoder, RSSMPosteriorV3,
                                                 RSSMPriorV3)
 from torchrl.objectives.dreamer_v3 import categorical_kl_balanced
 
 from dinowm_rl.config import POSITIVE, Checked, check_that
 from dinowm_rl.errors import ConfigError
+from dinowm_rl.models.latent_goal_env import LatentGoalEnv
 from dinowm_rl.models.registry import ModelDims, ModelEntry
 
 
@@ -121,7 +120,7 @@ class DreamerV3WorldModel(nn.Module):
         return {"loss": reconstruction + kl, "reconstruction_loss": reconstruction.detach(), "kl_loss": kl.detach()}
 
 
-class DreamerV3Env(ModelBasedEnvBase):
+class DreamerV3Env(LatentGoalEnv):
     """The DreamerV3-style model as a TorchRL env: state ``belief`` (R,), ``stoch`` (one-hot, C*K),
     ``goal_probs`` (C*K) and ``goal_distance`` (1,); a step runs the prior with the action and keeps
     its most likely classes; reward = decrease of the goal distance.
@@ -143,14 +142,11 @@ class DreamerV3Env(ModelBasedEnvBase):
                 d_new = (model.probabilities(logits) - goal).pow(2).mean(-1, keepdim=True)
                 return model.one_hot_mode(logits), belief, d - d_new, d_new
 
-        super().__init__(TensorDictSequential(TensorDictModule(
-            Step(), in_keys=["stoch", "belief", "action", "goal_probs", "goal_distance"],
-            out_keys=["stoch", "belief", "reward", "goal_distance"])), device=device, batch_size=torch.Size([]))
-        self.observation_spec = Composite(stoch=Unbounded((model.stoch,)), belief=Unbounded((model.rnn_hidden_dim,)),
-                                          goal_probs=Unbounded((model.stoch,)), goal_distance=Unbounded((1,)), shape=())
-        self.action_spec = Bounded(low.float(), high.float(), (low.numel(),))
-        self.reward_spec = Unbounded((1,))
-        self.model, self.observer = model, observer
+        spec = Composite(stoch=Unbounded((model.stoch,)), belief=Unbounded((model.rnn_hidden_dim,)),
+                         goal_probs=Unbounded((model.stoch,)), goal_distance=Unbounded((1,)), shape=())
+        super().__init__(Step(), ["stoch", "belief", "action", "goal_probs", "goal_distance"],
+                         ["stoch", "belief", "reward", "goal_distance"], spec, observer, low, high, device)
+        self.model = model
 
     @torch.no_grad()
     def _posterior(self, obs, stoch, belief, action) -> tuple[torch.Tensor, torch.Tensor]:
@@ -180,23 +176,6 @@ class DreamerV3Env(ModelBasedEnvBase):
         probs = self.model.probabilities(logits)
         return state.clone().update({"stoch": self.model.one_hot_mode(logits), "belief": belief,
                                      "goal_distance": (probs - state["goal_probs"]).pow(2).mean(-1, keepdim=True)})
-
-    def to_env_actions(self, tokens: torch.Tensor) -> torch.Tensor:
-        low, high = self.action_spec.space.low, self.action_spec.space.high
-        return self.observer.env_actions(torch.maximum(torch.minimum(tokens, high), low))
-
-    def _reset(self, tensordict=None, **kwargs):
-        keys = list(self.observation_spec.keys())
-        if tensordict is not None and all(k in tensordict.keys() for k in keys):
-            return tensordict.select(*keys).clone()
-        return self.observation_spec.zero()
-
-    def any_done(self, tensordict) -> bool:
-        return False
-
-    def maybe_reset(self, tensordict):
-        return tensordict
-
 
 class DreamerV3Entry(ModelEntry):
     """Builds, trains and plans with :class:`DreamerV3WorldModel` (pixel inputs).

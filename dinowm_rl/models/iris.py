@@ -23,14 +23,13 @@ from dataclasses import dataclass, field
 import torch
 import torch.nn.functional as F
 from tensordict import TensorDict, TensorDictBase
-from tensordict.nn import TensorDictModule, TensorDictSequential
 from torch import nn
 from torchrl.data import Bounded, Composite, Unbounded
-from torchrl.envs import ModelBasedEnvBase
 
 from dinowm_rl.config import POSITIVE, Checked
 from dinowm_rl.errors import ConfigError
 from dinowm_rl.models.decoder import TransposedConvDecoder, to_unit
+from dinowm_rl.models.latent_goal_env import LatentGoalEnv
 from dinowm_rl.models.registry import ModelDims, ModelEntry
 
 
@@ -160,7 +159,7 @@ class IrisWorldModel(nn.Module):
         return torch.cat([tokens, slots], 2).reshape(b, -1)
 
 
-class IrisEnv(ModelBasedEnvBase):
+class IrisEnv(LatentGoalEnv):
     """The IRIS-style model as a TorchRL env. State: ``tokens`` ``(H, K)`` of the history frames,
     ``actions`` ``(H, A)`` (the actions between them; the newest slot is a placeholder),
     ``goal_vectors`` ``(K, code_dim)`` and ``goal_distance`` ``(1,)``; a step generates the next
@@ -194,16 +193,13 @@ class IrisEnv(ModelBasedEnvBase):
                 d_new = distance(tokens, goal)
                 return tokens, actions, d - d_new, d_new
 
-        super().__init__(TensorDictSequential(TensorDictModule(
-            Step(), in_keys=["tokens", "actions", "action", "goal_vectors", "goal_distance"],
-            out_keys=["tokens", "actions", "reward", "goal_distance"])), device=device, batch_size=torch.Size([]))
         d, h, k = model.dims, model.history, model.k
-        self.observation_spec = Composite(
+        spec = Composite(
             tokens=Bounded(0, d["codes"] - 1, (h, k), dtype=torch.int64), actions=Unbounded((h, d["action_dim"])),
             goal_vectors=Unbounded((k, d["code_dim"])), goal_distance=Unbounded((1,)), shape=())
-        self.action_spec = Bounded(low.float(), high.float(), (low.numel(),))
-        self.reward_spec = Unbounded((1,))
-        self.model, self.observer, self._advance, self._distance = model, observer, advance, distance
+        super().__init__(Step(), ["tokens", "actions", "action", "goal_vectors", "goal_distance"],
+                         ["tokens", "actions", "reward", "goal_distance"], spec, observer, low, high, device)
+        self.model, self._advance, self._distance = model, advance, distance
 
     @torch.no_grad()
     def _tokens(self, obs) -> torch.Tensor:
@@ -224,22 +220,6 @@ class IrisEnv(ModelBasedEnvBase):
         tokens, actions = self._advance(state["tokens"], state["actions"], action, self._tokens(observations))
         return state.clone().update({"tokens": tokens, "actions": actions,
                                      "goal_distance": self._distance(tokens, state["goal_vectors"]).detach()})
-
-    def to_env_actions(self, tokens: torch.Tensor) -> torch.Tensor:
-        low, high = self.action_spec.space.low, self.action_spec.space.high
-        return self.observer.env_actions(torch.maximum(torch.minimum(tokens, high), low))
-
-    def _reset(self, tensordict=None, **kwargs):
-        keys = list(self.observation_spec.keys())
-        if tensordict is not None and all(k in tensordict.keys() for k in keys):
-            return tensordict.select(*keys).clone()
-        return self.observation_spec.zero()
-
-    def any_done(self, tensordict) -> bool:
-        return False
-
-    def maybe_reset(self, tensordict):
-        return tensordict
 
 
 class IrisEntry(ModelEntry):

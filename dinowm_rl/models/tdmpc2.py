@@ -22,14 +22,13 @@ from dataclasses import dataclass, field
 import torch
 import torch.nn.functional as F
 from tensordict import TensorDict, TensorDictBase
-from tensordict.nn import TensorDictModule, TensorDictSequential
 from torch import nn
-from torchrl.data import Bounded, Composite, Unbounded
-from torchrl.envs import ModelBasedEnvBase
+from torchrl.data import Composite, Unbounded
 from torchrl.modules.models.tdmpc2 import SimplicialNormalization
 
 from dinowm_rl.config import POSITIVE, Checked, check_that
 from dinowm_rl.errors import ConfigError
+from dinowm_rl.models.latent_goal_env import LatentGoalEnv
 from dinowm_rl.models.registry import ModelDims, ModelEntry
 
 
@@ -115,7 +114,7 @@ class TdMpc2WorldModel(nn.Module):
         return {"loss": loss, "consistency_loss": loss.detach(), "latent_spread": spread}
 
 
-class TdMpc2Env(ModelBasedEnvBase):
+class TdMpc2Env(LatentGoalEnv):
     """The TD-MPC2-style model as a TorchRL env: state ``latent`` (L,), ``goal_latent`` (L,) and
     ``goal_distance`` (1,) (mean squared latent difference); reward = decrease of that distance,
     so a rollout's summed reward is the start distance minus the final one (``eval.planning_cost=final``).
@@ -139,15 +138,12 @@ class TdMpc2Env(ModelBasedEnvBase):
                 d_new = (z - goal).pow(2).mean(-1, keepdim=True)
                 return z, d - d_new, d_new
 
-        super().__init__(TensorDictSequential(TensorDictModule(
-            Step(), in_keys=["latent", "action", "goal_latent", "goal_distance"],
-            out_keys=["latent", "reward", "goal_distance"])), device=device, batch_size=torch.Size([]))
         dim = model.dims["latent_dim"]
-        self.observation_spec = Composite(latent=Unbounded((dim,)), goal_latent=Unbounded((dim,)),
-                                          goal_distance=Unbounded((1,)), shape=())
-        self.action_spec = Bounded(low.float(), high.float(), (low.numel(),))
-        self.reward_spec = Unbounded((1,))
-        self.model, self.observer = model, observer
+        spec = Composite(latent=Unbounded((dim,)), goal_latent=Unbounded((dim,)), goal_distance=Unbounded((1,)),
+                         shape=())
+        super().__init__(Step(), ["latent", "action", "goal_latent", "goal_distance"],
+                         ["latent", "reward", "goal_distance"], spec, observer, low, high, device)
+        self.model = model
 
     def state_from_latents(self, z: torch.Tensor, goal: torch.Tensor) -> TensorDict:
         return TensorDict({"latent": z, "goal_latent": goal, "goal_distance": (z - goal).pow(2).mean(-1, keepdim=True)},
@@ -165,23 +161,6 @@ class TdMpc2Env(ModelBasedEnvBase):
     def observe(self, state, action, observations) -> TensorDict:
         """The next planning state after executing ``action`` and observing ``observations``."""
         return self.state_from_latents(self._encode(observations), state["goal_latent"])
-
-    def to_env_actions(self, tokens: torch.Tensor) -> torch.Tensor:
-        low, high = self.action_spec.space.low, self.action_spec.space.high
-        return self.observer.env_actions(torch.maximum(torch.minimum(tokens, high), low))
-
-    def _reset(self, tensordict=None, **kwargs):
-        keys = list(self.observation_spec.keys())
-        if tensordict is not None and all(k in tensordict.keys() for k in keys):
-            return tensordict.select(*keys).clone()
-        return self.observation_spec.zero()
-
-    # The model never terminates: skip TorchRL's per-step done checks and resets.
-    def any_done(self, tensordict) -> bool:
-        return False
-
-    def maybe_reset(self, tensordict):
-        return tensordict
 
 
 class TdMpc2Entry(ModelEntry):
