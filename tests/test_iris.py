@@ -41,12 +41,20 @@ def test_next_frame_tokens_are_generated_one_pass_per_token():
     assert out.shape == (3, 4) and len(calls) == 4  # K = grid ** 2 = 4 transformer passes
 
 
+def test_cached_generation_gives_the_tokens_of_full_recomputation():
+    model = tiny_model(seed=3).eval()
+    g = torch.Generator().manual_seed(0)
+    tokens = torch.randint(0, 16, (5, 2, 4), generator=g)
+    actions = torch.randn(5, 2, 2, generator=g)
+    assert torch.equal(model.generate(tokens, actions), model.generate(tokens, actions, use_cache=False))
+
+
 def test_the_token_mask_is_causal():
     """Changing a later sequence element never changes an earlier position's logits."""
     model = tiny_model().eval()
     seq = torch.randn(1, 7, 16)
     changed = seq.clone()
-    changed[0, 5] += 1.0
+    changed[0, 5] += torch.randn(16, generator=torch.Generator().manual_seed(1))  # not a constant: LayerNorm
     with torch.no_grad():
         a, b = model._logits(seq), model._logits(changed)
     assert torch.allclose(a[0, :5], b[0, :5], atol=1e-6) and not torch.allclose(a[0, 5:], b[0, 5:])
@@ -58,9 +66,13 @@ def test_model_env_passes_check_env_specs():
 
 def test_cem_lowers_the_goal_distance_to_a_reachable_goal():
     model = tiny_model(history=1).eval()
+    with torch.no_grad():
+        model.action_embedding.weight.mul_(20.0)  # an untrained model barely reads actions: make it
     env = IrisEnv(model, observer=None, low=-torch.ones(2), high=torch.ones(2))
     with torch.no_grad():
         start = torch.zeros(1, 1, 4, dtype=torch.long)
+        moves = {tuple(model.generate(start, torch.full((1, 1, 2), a)).flatten().tolist()) for a in (-0.9, 0.0, 0.9)}
+        assert len(moves) > 1  # actions change the predicted frame: there is something to plan
         goal = model.generate(start, torch.full((1, 1, 2), 0.9))
         for a in (-0.7,):
             goal = model.generate(goal[:, None], torch.full((1, 1, 2), a))

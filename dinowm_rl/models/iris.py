@@ -11,8 +11,8 @@ Two parts trained together on the same offline windows (pixels), reward-free:
   tokenizer's codes, detached).
 
 Imagination generates the next frame's ``K`` tokens autoregressively, token by token (greedy
-argmax), each a full transformer pass: the contrast the paper draws with DINO-WM's one-pass,
-frame-level prediction. The planning cost is the mean squared distance between the codebook
+argmax), each one transformer pass over cached keys and values (as IRIS does): the contrast the
+paper draws with DINO-WM's one-pass, frame-level prediction. The planning cost is the mean squared distance between the codebook
 vectors of the predicted final frame and those of the encoded goal (``eval.planning_cost=final``).
 Greedy decoding is not differentiable, so ``planner=gd`` does not apply. TorchRL has no IRIS.
 """
@@ -52,6 +52,32 @@ class IrisOptions(Checked):
             raise ConfigError(f"config key 'model.dim' ({self.dim}) must be a multiple of model.heads ({self.heads}).")
 
 
+class _Block(nn.Module):
+    """A pre-LN GPT block with token-level causal attention and an optional key/value cache."""
+
+    def __init__(self, dim: int, heads: int):
+        super().__init__()
+        self.heads = heads
+        self.norm1, self.norm2 = nn.LayerNorm(dim), nn.LayerNorm(dim)
+        self.qkv, self.proj = nn.Linear(dim, 3 * dim), nn.Linear(dim, dim)
+        self.mlp = nn.Sequential(nn.Linear(dim, 4 * dim), nn.GELU(), nn.Linear(4 * dim, dim))
+
+    def forward(self, x: torch.Tensor, cache: list | None = None) -> torch.Tensor:
+        """``x`` ``(B, n, dim)``. ``cache``: ``[]`` or ``[keys, values]`` of the positions before
+        ``x``, replaced by those including ``x``; with earlier positions cached, ``x`` is one position."""
+        b, n, d = x.shape
+        q, k, v = (t.view(b, n, self.heads, -1).transpose(1, 2) for t in self.qkv(self.norm1(x)).chunk(3, -1))
+        past = cache is not None and len(cache) > 0
+        if past:
+            k, v = torch.cat([cache[0], k], 2), torch.cat([cache[1], v], 2)
+        if cache is not None:
+            cache[:] = [k, v]
+        # one new position attends to everything before it; a fresh sequence is causal
+        out = F.scaled_dot_product_attention(q, k, v, is_causal=not past)
+        x = x + self.proj(out.transpose(1, 2).reshape(b, n, d))
+        return x + self.mlp(self.norm2(x))
+
+
 class IrisWorldModel(nn.Module):
     """Tokenizer + autoregressive transformer (see the module doc).
 
@@ -81,8 +107,8 @@ class IrisWorldModel(nn.Module):
         self.token_embedding = nn.Embedding(codes, dim)
         self.action_embedding = nn.Linear(action_dim, dim)
         self.positions = nn.Parameter(torch.zeros(1, (history + 1) * (self.k + 1), dim))
-        layer = nn.TransformerEncoderLayer(dim, heads, 4 * dim, dropout=0.0, batch_first=True, norm_first=True)
-        self.transformer = nn.TransformerEncoder(layer, depth, enable_nested_tensor=False)
+        self.blocks = nn.ModuleList(_Block(dim, heads) for _ in range(depth))
+        self.norm = nn.LayerNorm(dim)
         self.head = nn.Linear(dim, codes)
 
     # -- tokenizer ---------------------------------------------------------------------------
@@ -113,21 +139,38 @@ class IrisWorldModel(nn.Module):
         act = self.action_embedding(actions.to(frame.dtype)).unsqueeze(2)  # (B, T, 1, dim)
         return torch.cat([frame, act], 2).reshape(b, t * (self.k + 1), -1)
 
-    def _logits(self, sequence: torch.Tensor) -> torch.Tensor:
-        n = sequence.shape[1]
-        mask = torch.ones(n, n, dtype=torch.bool, device=sequence.device).triu(1)  # True: may not attend
-        return self.head(self.transformer(sequence + self.positions[:, :n], mask=mask))
+    def _logits(self, sequence: torch.Tensor, caches: list | None = None, start: int = 0) -> torch.Tensor:
+        """Logits at every position of ``sequence`` ``(B, n, dim)`` (token-level causal), which
+        begins at position ``start``; with ``caches`` (one list per block, filled in place) earlier
+        positions' keys and values are reused and extended."""
+        x = sequence + self.positions[:, start : start + sequence.shape[1]]
+        for i, block in enumerate(self.blocks):
+            x = block(x, caches[i] if caches is not None else None)
+        return self.head(self.norm(x))
 
     @torch.no_grad()
-    def generate(self, tokens: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+    def generate(self, tokens: torch.Tensor, actions: torch.Tensor, use_cache: bool = True) -> torch.Tensor:
         """The next frame's tokens ``(B, K)`` after history ``tokens`` ``(B, T, K)`` with actions
-        ``(B, T, A)`` (the last one leads to the new frame), greedily, one token per pass."""
+        ``(B, T, A)`` (the last one leads to the new frame), greedily, one token at a time. With
+        ``use_cache`` (default) each new token costs one position's pass over cached keys and
+        values, as IRIS does; without, the whole sequence is recomputed for every token (same tokens)."""
         sequence = self._sequence(tokens, actions)
         out = []
-        for _ in range(self.k):
-            nxt = self._logits(sequence)[:, -1].argmax(-1)  # (B,)
+        if not use_cache:
+            for _ in range(self.k):
+                nxt = self._logits(sequence)[:, -1].argmax(-1)
+                out.append(nxt)
+                sequence = torch.cat([sequence, self.token_embedding(nxt)[:, None]], 1)
+            return torch.stack(out, 1)
+        caches = [[] for _ in self.blocks]
+        logits = self._logits(sequence, caches)
+        position = sequence.shape[1]
+        for i in range(self.k):
+            nxt = logits[:, -1].argmax(-1)  # (B,)
             out.append(nxt)
-            sequence = torch.cat([sequence, self.token_embedding(nxt)[:, None]], 1)
+            if i + 1 < self.k:
+                logits = self._logits(self.token_embedding(nxt)[:, None], caches, start=position)
+                position += 1
         return torch.stack(out, 1)
 
     # -- training ----------------------------------------------------------------------------
