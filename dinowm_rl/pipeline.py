@@ -62,7 +62,10 @@ def preflight(cfg: RunConfig) -> None:
     if eval_env is not train_env:
         eval_env.close()
     check_entry_options("encoder", encoder_factory(cfg.encoder.name), cfg.encoder_options, skip=ENCODER_COMMON)
-    model_options(cfg)
+    model_entry = MODELS.get(cfg.model.name)
+    options = model_options(cfg)
+    if model_entry.inputs == "pixels":  # e.g. dreamerv3's conv stages must halve the frame evenly
+        model_entry.check_frames(options, cfg.env.render_size)
     entry = PLANNERS.get(cfg.planner["name"])
     planner_config(cfg.planner["name"], planner_options(cfg))
     if cfg.eval.mode == "open_loop" and not entry.returns_plan:

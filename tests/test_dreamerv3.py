@@ -69,6 +69,13 @@ def test_frames_that_the_stages_cannot_halve_are_refused():
         DreamerV3WorldModel(frame_size=28, proprio_dim=2, action_dim=3, stages=3)
 
 
+def test_a_frame_size_the_stages_cannot_halve_is_refused_before_any_data(tmp_path):
+    with pytest.raises(ConfigError, match="env.render_size=28"):
+        load_recipe("dinowm").run(tiny_config(tmp_path, "env=point", "model=dreamerv3", "model.stages=3",
+                                              drop=DINOWM_SIZES))
+    assert not (tmp_path / "data").exists()
+
+
 def test_trains_and_plans_through_the_recipe_and_rebuilds_from_its_checkpoint(tmp_path):
     recipe = load_recipe("dinowm")
     overrides = ["env=point", "model=dreamerv3", "model.depth=4", "model.stages=2", "model.rnn_hidden_dim=16",

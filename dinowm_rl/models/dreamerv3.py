@@ -50,6 +50,13 @@ class DreamerV3Options(Checked):
     free_bits: float = field(default=1.0, metadata=check_that(lambda v: v >= 0, ">= 0"))  # nats per categorical
 
 
+def check_frame_size(stages: int, frame_size: int) -> None:
+    """The conv stacks halve the frame ``stages`` times: it must divide by ``2 ** stages``."""
+    if frame_size % (2**stages):
+        raise ConfigError(f"model=dreamerv3 with model.stages={stages} needs frames divisible by {2 ** stages}, "
+                          f"got env.render_size={frame_size}; change model.stages or env.render_size.")
+
+
 class DreamerV3WorldModel(nn.Module):
     """Encoder, RSSM prior/posterior and decoder from TorchRL (see the module doc).
 
@@ -65,9 +72,7 @@ class DreamerV3WorldModel(nn.Module):
                  rnn_hidden_dim: int = 256, hidden_dim: int = 256, categoricals: int = 16, classes: int = 16,
                  kl_alpha: float = 0.8, free_bits: float = 1.0):
         super().__init__()
-        if frame_size % (2**stages):
-            raise ConfigError(f"model=dreamerv3 with model.stages={stages} needs frames divisible by {2 ** stages}, "
-                              f"got env.render_size={frame_size}; change model.stages or env.render_size.")
+        check_frame_size(stages, frame_size)
         self.dims = dict(frame_size=frame_size, proprio_dim=proprio_dim, action_dim=action_dim, depth=depth,
                          stages=stages, rnn_hidden_dim=rnn_hidden_dim, hidden_dim=hidden_dim,
                          categoricals=categoricals, classes=classes, kl_alpha=kl_alpha, free_bits=free_bits)
@@ -198,6 +203,9 @@ class DreamerV3Entry(ModelEntry):
         return DreamerV3WorldModel(dims.frame_shape[0], dims.proprio_dim, dims.action_dim, options.depth,
                                    options.stages, options.rnn_hidden_dim, options.hidden_dim, options.categoricals,
                                    options.classes, options.kl_alpha, options.free_bits)
+
+    def check_frames(self, options: DreamerV3Options, frame_size: int) -> None:
+        check_frame_size(options.stages, frame_size)
 
     def config_of(self, model: DreamerV3WorldModel) -> dict:
         return dict(model.dims)

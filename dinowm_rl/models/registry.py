@@ -67,6 +67,10 @@ class ModelEntry(abc.ABC):
         raise ConfigError(f"model={self.name} does not expose its predicted latents, so decoder.joint=true cannot "
                           f"train a decoder alongside it; use decoder.joint=false (the decoder's own loop).")
 
+    def check_frames(self, options, frame_size: int) -> None:
+        """Refuse frames of ``frame_size`` px that a pixel model cannot take (a ``ConfigError``),
+        before any data is generated; the default accepts every size."""
+
     def param_groups(self, model: nn.Module, train) -> list[dict]:
         """One group at ``train.lr_predictor`` (override for per-part learning rates)."""
         return [{"params": list(model.parameters()), "lr": train.lr_predictor}]
