@@ -31,8 +31,8 @@ from torchrl.objectives.dreamer_v3 import categorical_kl_balanced
 
 from dinowm_rl.config import POSITIVE, Checked, check_that
 from dinowm_rl.errors import ConfigError
-from dinowm_rl.models.latent_goal_env import LatentGoalEnv
-from dinowm_rl.models.registry import ModelDims, ModelEntry
+from dinowm_rl.models.latent_goal_env import LatentGoalEntry, LatentGoalEnv
+from dinowm_rl.models.registry import ModelDims
 
 
 @dataclass
@@ -182,7 +182,7 @@ class DreamerV3Env(LatentGoalEnv):
         return state.clone().update({"stoch": self.model.one_hot_mode(logits), "belief": belief,
                                      "goal_distance": (probs - state["goal_probs"]).pow(2).mean(-1, keepdim=True)})
 
-class DreamerV3Entry(ModelEntry):
+class DreamerV3Entry(LatentGoalEntry):
     """Builds, trains and plans with :class:`DreamerV3WorldModel` (pixel inputs).
 
     Examples:
@@ -197,7 +197,8 @@ class DreamerV3Entry(ModelEntry):
 
     name = "dreamerv3"
     options = DreamerV3Options
-    inputs = "pixels"
+    module_class = DreamerV3WorldModel
+    env_class = DreamerV3Env
 
     def build(self, options: DreamerV3Options, dims: ModelDims, history: int) -> DreamerV3WorldModel:
         return DreamerV3WorldModel(dims.frame_shape[0], dims.proprio_dim, dims.action_dim, options.depth,
@@ -207,20 +208,8 @@ class DreamerV3Entry(ModelEntry):
     def check_frames(self, options: DreamerV3Options, frame_size: int) -> None:
         check_frame_size(options.stages, frame_size)
 
-    def config_of(self, model: DreamerV3WorldModel) -> dict:
-        return dict(model.dims)
-
-    def from_config(self, config: dict) -> DreamerV3WorldModel:
-        return DreamerV3WorldModel(**config)
-
     def loss(self, model: DreamerV3WorldModel, batch: TensorDictBase) -> dict[str, torch.Tensor]:
         return model.loss(batch["frames"], batch["proprio"], batch["action"])
-
-    def model_env(self, model, observer, action_low, action_high, alpha, precision, device, max_batch=0,
-                  planning_cost="final"):
-        if planning_cost != "final":
-            raise ConfigError(f"eval.planning_cost={planning_cost!r}: model=dreamerv3 supports only 'final'.")
-        return DreamerV3Env(model, observer, action_low, action_high, device)
 
 
 DREAMERV3 = DreamerV3Entry()

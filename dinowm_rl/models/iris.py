@@ -29,8 +29,8 @@ from torchrl.data import Bounded, Composite, Unbounded
 from dinowm_rl.config import POSITIVE, Checked
 from dinowm_rl.errors import ConfigError
 from dinowm_rl.models.decoder import TransposedConvDecoder, to_unit
-from dinowm_rl.models.latent_goal_env import LatentGoalEnv
-from dinowm_rl.models.registry import ModelDims, ModelEntry
+from dinowm_rl.models.latent_goal_env import LatentGoalEntry, LatentGoalEnv
+from dinowm_rl.models.registry import ModelDims
 
 
 @dataclass
@@ -265,7 +265,7 @@ class IrisEnv(LatentGoalEnv):
                                      "goal_distance": self._distance(tokens, state["goal_vectors"]).detach()})
 
 
-class IrisEntry(ModelEntry):
+class IrisEntry(LatentGoalEntry):
     """Builds, trains and plans with :class:`IrisWorldModel` (pixel inputs).
 
     Examples:
@@ -279,27 +279,16 @@ class IrisEntry(ModelEntry):
 
     name = "iris"
     options = IrisOptions
-    inputs = "pixels"
+    module_class = IrisWorldModel
+    env_class = IrisEnv
 
     def build(self, options: IrisOptions, dims: ModelDims, history: int) -> IrisWorldModel:
         return IrisWorldModel(dims.frame_shape[0], dims.action_dim, history, options.grid, options.codes,
                               options.code_dim, options.channels, options.dim, options.depth, options.heads,
                               options.commitment)
 
-    def config_of(self, model: IrisWorldModel) -> dict:
-        return dict(model.dims)
-
-    def from_config(self, config: dict) -> IrisWorldModel:
-        return IrisWorldModel(**config)
-
     def loss(self, model: IrisWorldModel, batch: TensorDictBase) -> dict[str, torch.Tensor]:
         return model.loss(batch["frames"], batch["action"])
-
-    def model_env(self, model, observer, action_low, action_high, alpha, precision, device, max_batch=0,
-                  planning_cost="final"):
-        if planning_cost != "final":
-            raise ConfigError(f"eval.planning_cost={planning_cost!r}: model=iris supports only 'final'.")
-        return IrisEnv(model, observer, action_low, action_high, device)
 
 
 IRIS = IrisEntry()

@@ -14,6 +14,9 @@ from torch import nn
 from torchrl.data import Bounded, Composite, Unbounded
 from torchrl.envs import ModelBasedEnvBase
 
+from dinowm_rl.errors import ConfigError
+from dinowm_rl.models.registry import ModelEntry
+
 
 class LatentGoalEnv(ModelBasedEnvBase):
     """A not batch-locked model env over ``observation_spec``'s state keys.
@@ -50,3 +53,26 @@ class LatentGoalEnv(ModelBasedEnvBase):
 
     def maybe_reset(self, tensordict):
         return tensordict
+
+
+class LatentGoalEntry(ModelEntry):
+    """The shared part of the baselines' `MODELS` entries: pixel inputs, a module that keeps its
+    constructor arguments in ``dims`` (its checkpoint config), and a :class:`LatentGoalEnv`
+    subclass ``env_class`` whose reward telescopes, so only ``eval.planning_cost=final`` applies.
+    Subclasses set ``name``, ``options``, ``module_class``, ``env_class`` and write ``build`` and ``loss``."""
+
+    inputs = "pixels"
+    module_class: type = nn.Module
+    env_class: type = LatentGoalEnv
+
+    def config_of(self, model: nn.Module) -> dict:
+        return dict(model.dims)
+
+    def from_config(self, config: dict) -> nn.Module:
+        return self.module_class(**config)
+
+    def model_env(self, model, observer, action_low, action_high, alpha, precision, device, max_batch=0,
+                  planning_cost="final"):
+        if planning_cost != "final":  # the reward telescopes to the final-step cost only
+            raise ConfigError(f"eval.planning_cost={planning_cost!r}: model={self.name} supports only 'final'.")
+        return self.env_class(model, observer, action_low, action_high, device)

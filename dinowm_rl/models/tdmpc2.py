@@ -28,8 +28,8 @@ from torchrl.modules.models.tdmpc2 import SimplicialNormalization
 
 from dinowm_rl.config import POSITIVE, Checked, check_that
 from dinowm_rl.errors import ConfigError
-from dinowm_rl.models.latent_goal_env import LatentGoalEnv
-from dinowm_rl.models.registry import ModelDims, ModelEntry
+from dinowm_rl.models.latent_goal_env import LatentGoalEntry, LatentGoalEnv
+from dinowm_rl.models.registry import ModelDims
 
 
 @dataclass
@@ -163,7 +163,7 @@ class TdMpc2Env(LatentGoalEnv):
         return self.state_from_latents(self._encode(observations), state["goal_latent"])
 
 
-class TdMpc2Entry(ModelEntry):
+class TdMpc2Entry(LatentGoalEntry):
     """Builds, trains and plans with :class:`TdMpc2WorldModel` (pixel inputs).
 
     Examples:
@@ -177,27 +177,16 @@ class TdMpc2Entry(ModelEntry):
 
     name = "tdmpc2"
     options = TdMpc2Options
-    inputs = "pixels"
+    module_class = TdMpc2WorldModel
+    env_class = TdMpc2Env
 
     def build(self, options: TdMpc2Options, dims: ModelDims, history: int) -> TdMpc2WorldModel:
         side = dims.frame_shape[0]
         return TdMpc2WorldModel(side, dims.proprio_dim, dims.action_dim, options.latent_dim, options.simnorm_dim,
                                 options.channels, options.mlp_dim, options.rho)
 
-    def config_of(self, model: TdMpc2WorldModel) -> dict:
-        return dict(model.dims)
-
-    def from_config(self, config: dict) -> TdMpc2WorldModel:
-        return TdMpc2WorldModel(**config)
-
     def loss(self, model: TdMpc2WorldModel, batch: TensorDictBase) -> dict[str, torch.Tensor]:
         return model.loss(batch["frames"], batch["proprio"], batch["action"])
-
-    def model_env(self, model, observer, action_low, action_high, alpha, precision, device, max_batch=0,
-                  planning_cost="final"):
-        if planning_cost != "final":  # its reward telescopes to the final-step cost only
-            raise ConfigError(f"eval.planning_cost={planning_cost!r}: model=tdmpc2 supports only 'final'.")
-        return TdMpc2Env(model, observer, action_low, action_high, device)
 
 
 TDMPC2 = TdMpc2Entry()
