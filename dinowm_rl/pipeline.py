@@ -16,7 +16,8 @@ from pathlib import Path
 import torch
 
 from dinowm_rl.config import DecoderConfig, RunConfig, build_section, check_entry_options
-from dinowm_rl.data import (DatasetSpec, FrameskipWindows, Normalizer, TrajectoryDataset, build_latent_cache,
+from dinowm_rl.data import (DatasetSpec, FrameskipWindows, Normalizer, StandardizedLatents, TrajectoryDataset,
+                            build_latent_cache, fit_latent_normalizer,
                             generate_dataset, split_episodes)
 from dinowm_rl.data.atomic import check_replaceable, mark_owned
 from dinowm_rl.data.dataset import DATASET_KIND
@@ -283,8 +284,9 @@ def encode(cfg: RunConfig, dataset: TrajectoryDataset, encoder: FrozenEncoder, w
         log.info("model=%s trains on pixels: no latent cache to encode", cfg.model.name)
         return None
     if cfg.encoder.cache:
-        return build_latent_cache(dataset, encoder, batch_size=cfg.encoder.batch_size,
-                                  progress=cfg.progress and world.is_main, world=world)
+        cache = build_latent_cache(dataset, encoder, batch_size=cfg.encoder.batch_size,
+                                   progress=cfg.progress and world.is_main, world=world)
+        return standardized(cfg, dataset, cache)
     log.info("encoder.cache=false: frames are encoded on the fly while training; nothing to encode")
     return None
 
@@ -295,8 +297,22 @@ def open_latents(cfg: RunConfig, dataset: TrajectoryDataset, encoder: FrozenEnco
     if MODELS.get(cfg.model.name).inputs != "latents":
         return None
     if not cfg.encoder.cache:
-        return EncodedOnTheFly(dataset, encoder)
-    return open_latent_cache(dataset, encoder)
+        return standardized(cfg, dataset, EncodedOnTheFly(dataset, encoder))
+    return standardized(cfg, dataset, open_latent_cache(dataset, encoder))
+
+
+def standardized(cfg: RunConfig, dataset: TrajectoryDataset, latents):
+    """``latents`` as the model reads them: through a per-feature normaliser fitted on the training
+    episodes' frames when ``model.latent_norm=standardize`` (:class:`StandardizedLatents`), else
+    unchanged. The fit is deterministic (evenly spaced frames), so every stage and rank gets the same."""
+    if getattr(model_options(cfg), "latent_norm", "none") != "standardize":
+        return latents
+    train = split(cfg, len(dataset.episode_starts)).train_episodes
+    rows = (dataset.episode_starts[train][:, None] + torch.arange(dataset.episode_len)).reshape(-1)
+    normalizer = fit_latent_normalizer(latents, rows)
+    log.info("model.latent_norm=standardize: latents standardised per feature (mean |mu| %.3g, std in [%.3g, %.3g])",
+             float(normalizer.mean.abs().mean()), float(normalizer.std.min()), float(normalizer.std.max()))
+    return StandardizedLatents(latents, normalizer)
 
 
 @dataclass
@@ -348,7 +364,8 @@ def train_world_model(cfg: RunConfig, dataset: TrajectoryDataset, latents, split
 
     extra = {
         "config": dataclasses.asdict(cfg),
-        "normalizers": {"action": action_norm.to_dict(), "proprio": proprio_norm.to_dict()},
+        "normalizers": {"action": action_norm.to_dict(), "proprio": proprio_norm.to_dict(),
+                        **({"latent": latents.normalizer.to_dict()} if isinstance(latents, StandardizedLatents) else {})},
         "encoder": encoder.info.describe(),  # load_world_model compares its cache_key
         "frameskip": fs,
         "dataset": {"fingerprint": dataset.fingerprint(), **dataset.spec.to_dict()},
@@ -504,7 +521,9 @@ def make_model_env(payload: dict, model, encoder: FrozenEncoder | None, env, cfg
     entry = MODELS.get(payload.get("model_name", "dinowm"))
     action_norm, proprio_norm = (Normalizer.from_dict(payload["normalizers"][k]) for k in ("action", "proprio"))
     fs = cfg.env.frameskip
-    observer = Observer(encoder if entry.inputs == "latents" else None, action_norm, proprio_norm, fs)
+    latent_norm = payload["normalizers"].get("latent")  # model.latent_norm=standardize
+    observer = Observer(encoder if entry.inputs == "latents" else None, action_norm, proprio_norm, fs,
+                        latent_norm=Normalizer.from_dict(latent_norm) if latent_norm else None)
     low, high = normalized_action_bounds(env, fs, action_norm)  # env's action box, normalised
     precision = resolve_precision(cfg.eval.precision, device)
     return entry.model_env(model, observer, low, high, alpha=cfg.env.alpha, precision=precision, device=device,

@@ -1,4 +1,5 @@
-"""Per-dimension mean/std normalisation of raw actions and proprio, fitted on training episodes."""
+"""Per-dimension mean/std normalisation, fitted on training episodes: of raw actions and proprio,
+and (``model.latent_norm=standardize``) of the encoder's frame latents."""
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -36,3 +37,48 @@ class Normalizer:
     @classmethod
     def from_dict(cls, d: dict) -> "Normalizer":
         return cls(torch.tensor(d["mean"], dtype=torch.float32), torch.tensor(d["std"], dtype=torch.float32))
+
+
+class StandardizedLatents:
+    """A latent source (:class:`~dinowm_rl.data.latent_cache.LatentCache` or on-the-fly encoding)
+    read through a per-feature :class:`Normalizer` of its ``E`` feature dims, shared by every patch.
+
+    ``model.latent_norm=standardize`` trains, decodes and plans on these: every feature dim has
+    zero mean and unit variance over the training frames, so the part of a latent that changes
+    between frames is not drowned by the part that never does (an untrained encoder's features are
+    mostly constant offsets). Same interface as the source: ``[rows]`` and ``shape``.
+
+    Examples:
+        >>> source = torch.tensor([[[1.0, 10.0]], [[3.0, 10.0]]])  # (N=2, P=1, E=2)
+        >>> z = StandardizedLatents(source, fit_latent_normalizer(source, torch.arange(2)))
+        >>> z[torch.tensor([0, 1])][:, 0, 0]
+        tensor([-0.7071,  0.7071])
+    """
+
+    def __init__(self, latents, normalizer: Normalizer):
+        self.latents, self.normalizer = latents, normalizer
+
+    def __getitem__(self, rows: torch.Tensor) -> torch.Tensor:
+        return self.normalizer.normalize(self.latents[rows])
+
+    @property
+    def shape(self) -> torch.Size:
+        return self.latents.shape
+
+
+def fit_latent_normalizer(latents, rows: torch.Tensor, max_frames: int = 4096, batch: int = 512) -> Normalizer:
+    """Per-feature mean/std of ``latents[rows]`` ``(n, P, E)`` over frames and patches; at most
+    ``max_frames`` rows, evenly spaced (deterministic), read ``batch`` at a time."""
+    rows = rows.reshape(-1)
+    if len(rows) > max_frames:
+        rows = rows[torch.linspace(0, len(rows) - 1, max_frames).long()]
+    total = total_sq = None
+    count = 0
+    for chunk in rows.split(batch):
+        x = latents[chunk].double().reshape(-1, latents.shape[-1])
+        total = x.sum(0) if total is None else total + x.sum(0)
+        total_sq = (x * x).sum(0) if total_sq is None else total_sq + (x * x).sum(0)
+        count += x.shape[0]
+    mean = total / count
+    var = (total_sq / count - mean * mean).clamp_min(0) * count / max(count - 1, 1)
+    return Normalizer(mean.float(), var.sqrt().clamp_min(1e-6).float())

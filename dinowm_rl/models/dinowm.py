@@ -6,7 +6,7 @@ from dataclasses import dataclass, field
 import torch
 from tensordict import TensorDictBase
 
-from dinowm_rl.config import POSITIVE, Checked, check_that
+from dinowm_rl.config import POSITIVE, Checked, check_that, one_of
 from dinowm_rl.models.registry import ModelDims, ModelEntry
 from dinowm_rl.models.world_model import DinoWorldModel, WorldModelConfig
 
@@ -25,6 +25,9 @@ class DinoWMOptions(Checked):
     proprio_emb_dim: int = field(default=10, metadata=POSITIVE)  # proprio embedding width
     causal_mask: bool = True  # frame-level causal attention; false: the paper's "no mask" ablation (Table 7)
     predict_residual: bool = False  # predict each frame's change (next = current + output); not in the paper
+    # standardize: train and plan on frame latents with zero mean, unit variance per feature dim
+    # (fitted on the training frames, saved in the checkpoint); none: the encoder's latents as they are
+    latent_norm: str = field(default="none", metadata=one_of("none", "standardize"))
 
 
 class DinoWMEntry(ModelEntry):

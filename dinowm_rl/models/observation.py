@@ -11,8 +11,9 @@ class Observer(nn.Module):
     """Frozen encoder + the training normalisers: raw observations in, model inputs out.
 
     ``forward(pixels (B, S, S, 3) uint8, proprio (B, p))`` returns ``frame`` (the encoder's latents
-    ``(B, P, E)``, or the pixels themselves without an encoder, for pixel-space models) and the
-    normalised proprio ``(B, p)``. :meth:`env_actions` maps normalised action tokens back to the
+    ``(B, P, E)``, standardised by ``latent_norm`` when the model was trained with
+    ``model.latent_norm=standardize``, or the pixels themselves without an encoder, for pixel-space
+    models) and the normalised proprio ``(B, p)``. :meth:`env_actions` maps normalised action tokens back to the
     ``frameskip`` raw actions they stand for. A model env holds one, so the closed loop never
     touches encoders or normalisers.
 
@@ -26,15 +27,18 @@ class Observer(nn.Module):
     """
 
     def __init__(self, encoder: nn.Module | None, action_norm: Normalizer | None = None,
-                 proprio_norm: Normalizer | None = None, frameskip: int = 1):
+                 proprio_norm: Normalizer | None = None, frameskip: int = 1, latent_norm: Normalizer | None = None):
         super().__init__()
         self.encoder, self.action_norm, self.proprio_norm, self.frameskip = encoder, action_norm, proprio_norm, frameskip
+        self.latent_norm = latent_norm
 
     @torch.no_grad()
     def forward(self, pixels: torch.Tensor, proprio: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         if self.proprio_norm is None:
             raise RuntimeError("this Observer has no normalisers: build it with the checkpoint's normalizers")
         frame = self.encoder(pixels) if self.encoder is not None else pixels
+        if self.latent_norm is not None:
+            frame = self.latent_norm.normalize(frame.float()).to(frame.dtype)
         return frame, self.proprio_norm.normalize(proprio.float()).to(frame.device)
 
     def env_actions(self, tokens: torch.Tensor) -> torch.Tensor:

@@ -10,3 +10,4 @@ action_emb_dim: 10   # action token embedding width
 proprio_emb_dim: 10  # proprio embedding width
 causal_mask: true    # frame-level causal attention; false: the "no mask" ablation (earlier frames see later ones)
 predict_residual: false   # predict each frame's change (next = current + output); not the paper's
+latent_norm: none   # none | standardize: per-feature zero mean / unit variance latents (fitted on training frames); not the paper's
