@@ -37,6 +37,15 @@ def test_a_constant_feature_gets_a_floor_std_not_a_division_by_zero():
     assert torch.isfinite(out).all() and torch.equal(out, torch.zeros_like(out))
 
 
+def test_a_dead_feature_that_moves_later_is_not_blown_up():
+    g = torch.Generator().manual_seed(0)
+    latents = torch.randn(20, 3, 2, generator=g)
+    latents[:, :, 1] = 0.0  # a dead channel in every fitted frame
+    norm = fit_latent_normalizer(latents, torch.arange(20))
+    assert norm.std[1] == pytest.approx(0.01 * float(norm.std[0]) / 2, rel=1e-4)  # 1 % of the mean of (std0, 0)
+    assert norm.normalize(torch.tensor([0.0, 0.05])).abs().max() < 20  # not 0.05 / 1e-6
+
+
 def test_trained_model_plans_on_latents_standardised_as_in_training(tmp_path):
     settings = tiny_settings(tmp_path, "env=point", "model.latent_norm=standardize")
     trainer = train_tiny(settings)

@@ -68,7 +68,8 @@ class StandardizedLatents:
 
 def fit_latent_normalizer(latents, rows: torch.Tensor, max_frames: int = 4096, batch: int = 512) -> Normalizer:
     """Per-feature mean/std of ``latents[rows]`` ``(n, P, E)`` over frames and patches; at most
-    ``max_frames`` rows, evenly spaced (deterministic), read ``batch`` at a time."""
+    ``max_frames`` rows, evenly spaced (deterministic), read ``batch`` at a time. Each std is at least
+    1 % of the mean std over features."""
     rows = rows.reshape(-1)
     if len(rows) > max_frames:
         rows = rows[torch.linspace(0, len(rows) - 1, max_frames).long()]
@@ -80,5 +81,8 @@ def fit_latent_normalizer(latents, rows: torch.Tensor, max_frames: int = 4096, b
         total_sq = (x * x).sum(0) if total_sq is None else total_sq + (x * x).sum(0)
         count += x.shape[0]
     mean = total / count
-    var = (total_sq / count - mean * mean).clamp_min(0) * count / max(count - 1, 1)
-    return Normalizer(mean.float(), var.sqrt().clamp_min(1e-6).float())
+    std = ((total_sq / count - mean * mean).clamp_min(0) * count / max(count - 1, 1)).sqrt()
+    # A feature (almost) constant over the fitted frames (a dead ReLU channel) is not blown up by
+    # 1 / std should it ever move: its std is floored at 1 % of the mean feature std.
+    floor = max(float(std.mean()) * 1e-2, 1e-6)
+    return Normalizer(mean.float(), std.clamp_min(floor).float())
