@@ -7,8 +7,11 @@ import dinowm_rl.config  # noqa: F401  (registers the schema the config tree com
 
 CONF = Path(__file__).resolve().parents[1] / "recipes" / "conf"
 
+# The tests' tiny runs keep an (untrained) DINOv2 patch encoder, whose patches the mask, decoder and
+# shared-prefix tests need; the quick preset itself defaults to a pooled ResNet-18 (tests/test_presets.py).
 TINY = [
-    "preset=quick", "progress=false", "env.render_size=28", "encoder.resolution=28", "encoder.weights=random",
+    "preset=quick", "encoder=dinov2_vits14", "progress=false", "env.render_size=28", "encoder.resolution=28",
+    "encoder.weights=random",
     "encoder.batch_size=32", "data.n_episodes=6", "data.steps=30", "model.depth=1", "model.heads=2",
     "model.dim_head=8", "model.mlp_dim=32", "train.epochs=1", "train.batch_size=8", "train.max_steps_per_epoch=3",
     "train.val_max_batches=2", "train.checkpoint_every=0", "planner.num_candidates=8", "planner.top_k=2",

@@ -27,6 +27,17 @@ def test_quick_preset_says_it_is_shrunk_and_untrained():
     assert cfg.encoder.resolution < 196 and cfg.planner.num_candidates < 300
 
 
+def test_quick_preset_encodes_with_an_untrained_pooled_resnet18_and_a_chosen_encoder_wins():
+    cfg = _preset("quick")
+    assert (cfg.encoder.name, cfg.encoder.resolution, cfg.encoder.weights) == ("resnet18", 64, "random")
+    assert list(cfg.encoder.mean) == [0.485, 0.456, 0.406]  # the group's own statistics came with it
+    assert cfg.train.epochs == 20 and "ResNet-18" in cfg.preset.note
+    chosen = _preset("quick", "encoder=dinov2_vits14", "encoder.resolution=84")
+    validate_config(chosen)
+    assert (chosen.encoder.name, chosen.encoder.resolution, list(chosen.encoder.mean)) == ("dinov2_vits14", 84, [0.5] * 3)
+    assert _preset("paper").encoder.name == "dinov2_vits14"  # the paper preset keeps the paper's encoder
+
+
 def test_command_line_overrides_win_over_the_preset():
     cfg = _preset("quick", "planner.num_candidates=100", "encoder.weights=/tmp/w.pth")
     assert cfg.planner.num_candidates == 100 and cfg.encoder.weights == "/tmp/w.pth"

@@ -1,5 +1,5 @@
 # @package _global_
-# Reacher at CPU smoke scale, on top of preset=quick (64 px frames, untrained 84 px encoder,
+# Reacher at CPU smoke scale, on top of preset=quick (64 px frames, untrained 64 px ResNet-18 encoder,
 # 2-block predictor, CEM horizon 3, 96 x 5, 20 episodes of 50 env steps). Shrinks for this env:
 data:
   n_episodes: 150  # (quick: 200) a MuJoCo frame costs ~5-10 ms of software OpenGL, 10x PushT's
