@@ -12,7 +12,9 @@ On the episodes of ``eval.seed`` it plans with the configured planner
 
 beside random actions and doing nothing, and measures how well the model's planning cost ranks
 the planner's first-iteration candidates compared with the simulator's (Spearman rank
-correlation, top-k overlap, regret) at each episode's start, for every horizon 1..H.
+correlation, top-k overlap, regret) at each episode's start, for every horizon 1..H, and the same
+figures for the true final frames of those candidates, encoded and scored by the model's own cost
+(the ceiling a perfect predictor reaches with this encoder and cost).
 
 Writes ``${out_dir}/diagnosis/diagnosis.json`` and ``diagnosis.md`` (a table). Needs a trained
 checkpoint: ``${out_dir}/checkpoints/last.pt`` or ``eval.checkpoint``. See docs/evaluation.md.
@@ -34,7 +36,8 @@ from dinowm_rl import pipeline  # noqa: E402
 from dinowm_rl.config import resolve_device, validate_config  # noqa: E402
 from dinowm_rl.data.atomic import write_json_atomic, write_text_atomic  # noqa: E402
 from dinowm_rl.errors import CheckpointError, ConfigError, DinoWMError  # noqa: E402
-from dinowm_rl.evaluation.diagnosis import agreement_at_starts, prediction_error_by_step  # noqa: E402
+from dinowm_rl.evaluation.diagnosis import (agreement_at_starts, prediction_error_by_step,  # noqa: E402
+                                            true_frame_agreement)
 from dinowm_rl.evaluation.runner import score_start_states  # noqa: E402
 from dinowm_rl.evaluation.setup import prepare_evaluation  # noqa: E402
 from dinowm_rl.runtime import reexec_with_tuned_malloc  # noqa: E402
@@ -79,6 +82,16 @@ def run(cfg: DictConfig) -> dict:
                                     top_k=int(options.get("top_k", 10)), parallel=settings.eval.parallel,
                                     seed=settings.eval.seed)
     timings["agreement_s"] = time.time() - t
+    t = time.time()
+    ceiling = None
+    if hasattr(setup.model_env, "encode_observations"):  # frame latents: the encoder's own ceiling
+        ceiling = true_frame_agreement(setup.model_env, lambda: pipeline.make_eval_env(settings),
+                                       simulator.to_env_actions, setup.episodes,
+                                       n_candidates=int(options.get("num_candidates", 64)), horizon=setup.horizon,
+                                       top_k=int(options.get("top_k", 10)), parallel=settings.eval.parallel,
+                                       seed=settings.eval.seed)
+    agreement["true_frames"] = ceiling
+    timings["true_frame_agreement_s"] = time.time() - t
     t = time.time()
     steps = min(setup.budget_tokens, 2 * setup.horizon)  # past the planning horizon too: does the error grow?
     prediction = prediction_error_by_step(setup.model_env, setup.make_envs, setup.episodes, steps,
@@ -132,6 +145,10 @@ def markdown(result: dict) -> str:
               "| horizon | rank correlation | top-k overlap | regret |", "| --- | --- | --- | --- |"]
     for t, s in result["cost_agreement"]["by_horizon"].items():
         lines.append(f"| {t} | {s['rank_correlation']:.3f} | {s['top_k_overlap']:.3f} | {s['regret']:.3g} |")
+    ceiling = result["cost_agreement"].get("true_frames")
+    if ceiling:
+        lines.append(f"| {ceiling['horizon']}, true frames encoded (a perfect predictor) | "
+                     f"{ceiling['rank_correlation']:.3f} | {ceiling['top_k_overlap']:.3f} | {ceiling['regret']:.3g} |")
     pred = result.get("prediction_error")
     if pred:
         lines += ["", "Open-loop latent prediction error from the episode starts (one random token sequence each):", "",

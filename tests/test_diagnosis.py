@@ -11,7 +11,7 @@ from torchrl.envs.utils import check_env_specs
 
 from dinowm_rl.envs import make_env
 from dinowm_rl.evaluation.closed_loop import MPCController
-from dinowm_rl.evaluation.diagnosis import cost_agreement, prior_candidates, rank_correlation
+from dinowm_rl.evaluation.diagnosis import cost_agreement, prior_candidates, rank_correlation, true_frame_agreement
 from dinowm_rl.model_env import GoalDistanceReward
 from dinowm_rl.planners.base import SequencePlanner
 from dinowm_rl.planners.icem import ICEMPlanner
@@ -83,6 +83,41 @@ def test_rank_correlation_is_one_for_the_simulator_as_its_own_model():
     assert math.isnan(rank_correlation([1, 1, 1], [1, 2, 3]))
 
 
+class _ProprioCost:
+    """A model env whose cost is the squared proprio distance to the goal; on `point` the proprio
+    is the position, so the cost is monotone in the true one (``sign=-1``: reversed)."""
+
+    def __init__(self, action_spec, sign=1.0):
+        self.action_spec, self.sign = action_spec, sign
+
+    def initial_state(self, observed, goal):
+        d = self.sign * ((observed["proprio"] - goal["proprio"]) ** 2).sum(-1, keepdim=True)
+        return TensorDict({"goal_distance": d}, batch_size=observed.batch_size)
+
+
+def test_true_frame_agreement_is_one_for_a_cost_monotone_in_the_true_one():
+    import numpy as np
+
+    from dinowm_rl.evaluation.protocol import EvalEpisode
+
+    sim = _point_sim()
+    env = make_env("point", render_size=8)
+    episodes = []
+    for i, (start, goal) in enumerate([([0.0, 0.0], [0.2, 0.0]), ([0.1, -0.1], [-0.1, 0.1]), ([0.0, 0.2], [0.0, 0.0])]):
+        env.set_state(np.array(goal, dtype=np.float32))
+        obs = env._observation()
+        episodes.append(EvalEpisode(i, -1, -1, np.array(start, dtype=np.float32), np.array(goal, dtype=np.float32),
+                                    obs["pixels"].numpy(), obs["proprio"].numpy()))
+    kwargs = dict(n_candidates=16, horizon=2, top_k=4, parallel=2, seed=0)
+    make = lambda: make_env("point", render_size=8)  # noqa: E731
+    out = true_frame_agreement(_ProprioCost(sim.action_spec), make, sim.to_env_actions, episodes, **kwargs)
+    # float32 proprio against float64 states: near-equal distances may swap, nothing more
+    assert out["rank_correlation"] > 0.99 and out["top_k_overlap"] >= 0.9 and out["regret"] < 1e-3
+    assert [r["episode"] for r in out["episodes"]] == [0, 1, 2]
+    reversed_ = true_frame_agreement(_ProprioCost(sim.action_spec, -1.0), make, sim.to_env_actions, episodes, **kwargs)
+    assert reversed_["rank_correlation"] < -0.99 and reversed_["regret"] > 0
+
+
 def test_icem_warm_start_survives_a_shrinking_horizon():
     sim = _point_sim()
     planner = ICEMPlanner(sim, planning_horizon=3, optim_steps=2, num_candidates=16, top_k=4)
@@ -111,6 +146,8 @@ def test_diagnose_recipe_end_to_end_on_tiny_sizes(tmp_path):
     written = json.loads((tmp_path / "run" / "diagnosis" / "diagnosis.json").read_text())
     assert set(written["rows"]) == {"model", "oracle_same_planner", "random", "do_nothing"}
     assert written["n_episodes"] == 2 and set(written["cost_agreement"]["by_horizon"]) == {"1", "2"}
+    ceiling = written["cost_agreement"]["true_frames"]  # the encoder's own ceiling, on the same candidates
+    assert ceiling["horizon"] == 2 and len(ceiling["episodes"]) == 2 and -1 <= ceiling["rank_correlation"] <= 1
     assert result["rows"]["oracle_same_planner"]["uses_simulator_state"] is True
     pred = written["prediction_error"]
     assert pred["steps_ahead"][0] == 1 and len(pred["latent_mse"]) == len(pred["steps_ahead"]) >= 2

@@ -14,6 +14,11 @@ the same ``planning_cost``) from the same episode starts, and reports, per episo
 
 Candidates come from :func:`prior_candidates`: the distribution of a CEM's first iteration
 (N(0, std) in normalised token units, clipped to the action box), the plans a planner starts from.
+
+:func:`true_frame_agreement` is the ceiling of that agreement for the model's *encoder and cost*:
+the same candidates executed in the simulator, their true final frames encoded and scored by the
+model env's own goal distance. A perfect predictor reaches it; when it is low, no predictor
+trained on these latents can rank plans well.
 """
 from __future__ import annotations
 
@@ -165,3 +170,53 @@ def prediction_error_by_step(model_env, make_envs, episodes, steps: int, paralle
     err, copy = err / n, copy / n
     return {"steps_ahead": list(range(1, steps + 1)), "latent_mse": err.tolist(), "copy_start_mse": copy.tolist(),
             "relative": (err / copy.clamp_min(1e-12)).tolist(), "n_episodes": n}
+
+
+@torch.no_grad()
+def true_frame_agreement(model_env, make_env, to_env_actions, episodes, n_candidates: int, horizon: int,
+                         top_k: int, parallel: int, seed: int) -> dict:
+    """:func:`cost_agreement`'s figures for a *perfect predictor*: every candidate of
+    :func:`agreement_at_starts` (same ``seed`` and batching, so the same candidates) at ``horizon``
+    is executed in the real simulator (``make_env()``: a :class:`~dinowm_rl.envs.base.GoalEnv`),
+    its true final frame rendered and encoded by ``model_env``, and scored by ``model_env``'s own
+    goal distance (:meth:`initial_state`'s ``goal_distance``). That cost is compared with the
+    simulator's state cost (:func:`~dinowm_rl.planners.oracle.state_cost` over the success
+    thresholds), per episode. ``to_env_actions`` maps normalised tokens ``(N, A)`` to raw actions
+    ``(N, frameskip, a)``.
+
+    Returns ``{"rank_correlation", "top_k_overlap", "regret", "horizon", "n_candidates", "episodes"}``.
+    """
+    from dinowm_rl.evaluation.runner import episode_goals
+    from dinowm_rl.planners.oracle import state_cost, success_scales
+
+    sim = make_env()
+    scales = success_scales(sim)
+    generator = torch.Generator().manual_seed(seed)
+    rows = []
+    for start in range(0, len(episodes), parallel):
+        chunk = episodes[start : start + parallel]
+        candidates = prior_candidates(model_env.action_spec, len(chunk), n_candidates, horizon, generator)
+        for ep, cands in zip(chunk, candidates):
+            raw = torch.stack([to_env_actions(cands[:, t]) for t in range(horizon)], 1)  # (N, T, f, a)
+            raw = raw.reshape(n_candidates, -1, raw.shape[-1]).double().numpy()
+            pixels, proprio, finals = [], [], []
+            for actions in raw:
+                sim.set_state(ep.start_state)
+                for a in actions:
+                    sim._apply_action(np.clip(a, -sim.action_max, sim.action_max))
+                obs = sim._observation()
+                pixels.append(obs["pixels"]), proprio.append(obs["proprio"]), finals.append(obs["state"].double().numpy())
+            observed = TensorDict({"pixels": torch.stack(pixels), "proprio": torch.stack(proprio)},
+                                  batch_size=[n_candidates])
+            goal = episode_goals([ep]).expand(n_candidates).clone()
+            model = model_env.initial_state(observed, goal)["goal_distance"].squeeze(-1).double().cpu().numpy()
+            true = state_cost(sim, np.asarray(ep.goal_state, dtype=np.float64), np.stack(finals), scales)
+            k = min(top_k, n_candidates)
+            top_m, top_t = np.argsort(model, kind="stable")[:k], np.argsort(true, kind="stable")[:k]
+            rows.append({"episode": ep.index, "rank_correlation": rank_correlation(model, true),
+                         "top_k_overlap": len(set(top_m.tolist()) & set(top_t.tolist())) / k,
+                         "regret": float(true[top_m[0]] - true.min())})
+    sim.close()
+    summary = {key: float(np.nanmean([r[key] for r in rows])) for key in ("rank_correlation", "top_k_overlap", "regret")}
+    return {**summary, "horizon": horizon, "n_candidates": n_candidates, "top_k": min(top_k, n_candidates),
+            "episodes": rows}
