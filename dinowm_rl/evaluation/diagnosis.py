@@ -83,15 +83,18 @@ def cost_agreement(model_env, model_state: TensorDictBase, reference_env, refere
     model = candidate_costs(model_env, model_state, actions).numpy()
     true = candidate_costs(reference_env, reference_state, actions).numpy()
     k = min(top_k, actions.shape[1])
-    rows = []
-    for m, t in zip(model, true):
-        top_m, top_t = np.argsort(m, kind="stable")[:k], np.argsort(t, kind="stable")[:k]
-        rows.append({"rank_correlation": rank_correlation(m, t),
-                     "top_k_overlap": len(set(top_m.tolist()) & set(top_t.tolist())) / k,
-                     "regret": float(t[top_m[0]] - t.min())})
+    rows = [_agreement(m, t, k) for m, t in zip(model, true)]
     summary = {key: float(np.nanmean([r[key] for r in rows])) for key in ("rank_correlation", "top_k_overlap", "regret")}
     return {**summary, "top_k": k, "n_candidates": int(actions.shape[1]), "horizon": int(actions.shape[2]),
             "episodes": rows}
+
+
+def _agreement(model: np.ndarray, true: np.ndarray, k: int) -> dict:
+    """One episode's rank correlation, top-``k`` overlap and regret of costs ``model`` vs ``true`` ``(N,)``."""
+    top_m, top_t = np.argsort(model, kind="stable")[:k], np.argsort(true, kind="stable")[:k]
+    return {"rank_correlation": rank_correlation(model, true),
+            "top_k_overlap": len(set(top_m.tolist()) & set(top_t.tolist())) / k,
+            "regret": float(true[top_m[0]] - true.min())}
 
 
 def agreement_at_starts(model_env, reference_env, make_envs, episodes, n_candidates: int, horizon: int,
@@ -211,11 +214,7 @@ def true_frame_agreement(model_env, make_env, to_env_actions, episodes, n_candid
             goal = episode_goals([ep]).expand(n_candidates).clone()
             model = model_env.initial_state(observed, goal)["goal_distance"].squeeze(-1).double().cpu().numpy()
             true = state_cost(sim, np.asarray(ep.goal_state, dtype=np.float64), np.stack(finals), scales)
-            k = min(top_k, n_candidates)
-            top_m, top_t = np.argsort(model, kind="stable")[:k], np.argsort(true, kind="stable")[:k]
-            rows.append({"episode": ep.index, "rank_correlation": rank_correlation(model, true),
-                         "top_k_overlap": len(set(top_m.tolist()) & set(top_t.tolist())) / k,
-                         "regret": float(true[top_m[0]] - true.min())})
+            rows.append({"episode": ep.index, **_agreement(model, true, min(top_k, n_candidates))})
     sim.close()
     summary = {key: float(np.nanmean([r[key] for r in rows])) for key in ("rank_correlation", "top_k_overlap", "regret")}
     return {**summary, "horizon": horizon, "n_candidates": n_candidates, "top_k": min(top_k, n_candidates),
