@@ -84,7 +84,7 @@ def cost_agreement(model_env, model_state: TensorDictBase, reference_env, refere
     true = candidate_costs(reference_env, reference_state, actions).numpy()
     k = min(top_k, actions.shape[1])
     rows = [_agreement(m, t, k) for m, t in zip(model, true)]
-    summary = {key: float(np.nanmean([r[key] for r in rows])) for key in ("rank_correlation", "top_k_overlap", "regret")}
+    summary = _summary(rows)
     return {**summary, "top_k": k, "n_candidates": int(actions.shape[1]), "horizon": int(actions.shape[2]),
             "episodes": rows}
 
@@ -95,6 +95,11 @@ def _agreement(model: np.ndarray, true: np.ndarray, k: int) -> dict:
     return {"rank_correlation": rank_correlation(model, true),
             "top_k_overlap": len(set(top_m.tolist()) & set(top_t.tolist())) / k,
             "regret": float(true[top_m[0]] - true.min())}
+
+
+def _summary(rows: list[dict]) -> dict:
+    """The mean of each :func:`_agreement` figure over episodes (NaN correlations skipped)."""
+    return {key: float(np.nanmean([r[key] for r in rows])) for key in ("rank_correlation", "top_k_overlap", "regret")}
 
 
 def agreement_at_starts(model_env, reference_env, make_envs, episodes, n_candidates: int, horizon: int,
@@ -127,8 +132,7 @@ def agreement_at_starts(model_env, reference_env, make_envs, episodes, n_candida
         for t in by_horizon:
             out = cost_agreement(model_env, model_state, reference_env, reference_state, candidates[:, :, :t], top_k)
             by_horizon[t] += [{"episode": ep.index, **row} for ep, row in zip(chunk, out["episodes"])]
-    keys = ("rank_correlation", "top_k_overlap", "regret")
-    summary = {t: {k: float(np.nanmean([r[k] for r in rows])) for k in keys} for t, rows in by_horizon.items()}
+    summary = {t: _summary(rows) for t, rows in by_horizon.items()}
     return {"by_horizon": summary, "n_episodes": len(episodes), "n_candidates": n_candidates,
             "top_k": min(top_k, n_candidates), "episodes": by_horizon[horizon]}
 
@@ -216,6 +220,6 @@ def true_frame_agreement(model_env, make_env, to_env_actions, episodes, n_candid
             true = state_cost(sim, np.asarray(ep.goal_state, dtype=np.float64), np.stack(finals), scales)
             rows.append({"episode": ep.index, **_agreement(model, true, min(top_k, n_candidates))})
     sim.close()
-    summary = {key: float(np.nanmean([r[key] for r in rows])) for key in ("rank_correlation", "top_k_overlap", "regret")}
+    summary = _summary(rows)
     return {**summary, "horizon": horizon, "n_candidates": n_candidates, "top_k": min(top_k, n_candidates),
             "episodes": rows}
