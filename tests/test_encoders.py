@@ -111,6 +111,41 @@ def test_resnet18_torchvision_layout(tmp_path):
     assert (enc(FRAMES) - built("resnet18")(FRAMES)).abs().max() > 1e-3  # loading replaced the init
 
 
+def test_resnet_stage_grid_tokens_are_the_stage_map_pooled(tmp_path):
+    """``layer``/``grid``: stage ``layer``'s map, average-pooled to ``grid x grid`` row-major tokens,
+    computed with the weights of a saved checkpoint; later stages are dropped, not run."""
+    import torchvision
+
+    torch.manual_seed(5)
+    src = torchvision.models.resnet18().eval()
+    path = tmp_path / "resnet18.pth"
+    torch.save(src.state_dict(), path)
+    enc = make_encoder("resnet18", resolution=64, weights=str(path), layer=3, grid=2)
+    frames = torch.randint(0, 256, (2, 64, 64, 3), dtype=torch.uint8, generator=torch.Generator().manual_seed(1))
+    with torch.no_grad():
+        x = enc.preprocess(frames)
+        stage3 = src.layer3(src.layer2(src.layer1(src.maxpool(src.relu(src.bn1(src.conv1(x)))))))  # (2, 256, 4, 4)
+    tokens = enc(frames)
+    assert tokens.shape == (2, 4, 256) and (enc.info.feature, enc.info.num_patches, enc.info.emb_dim) == ("grid", 4, 256)
+    torch.testing.assert_close(tokens[:, 1], stage3[:, :, :2, 2:].mean((2, 3)))  # row 0, column 1: top right
+    torch.testing.assert_close(tokens[:, 2], stage3[:, :, 2:, :2].mean((2, 3)))  # row 1, column 0: bottom left
+    assert not any(k.startswith("net.layer4") for k in enc.state_dict())
+
+
+def test_resnet_stage_and_grid_enter_the_cache_key_and_are_checked():
+    keys = {make_encoder("resnet18", resolution=64, weights="random", layer=layer, grid=grid).info.cache_key()
+            for layer, grid in [(4, 1), (4, 2), (3, 2), (2, 4)]}
+    assert len(keys) == 4  # no two features share a latent cache
+    pooled = make_encoder("resnet18", resolution=64, weights="random").info
+    assert (pooled.feature, pooled.arch) == ("pooled", "resnet18")  # the paper's feature keeps its earlier key
+    with pytest.raises(ConfigError, match=r"encoder.grid'=3 exceeds the 2x2 map of stage 4"):
+        make_encoder("resnet18", resolution=64, weights="random", grid=3)
+    with pytest.raises(ConfigError, match=r"encoder.layer'=5 must be 1, 2, 3 or 4"):
+        make_encoder("resnet18", resolution=64, weights="random", layer=5)
+    with pytest.raises(ConfigError, match=r"encoder.grid' must be a positive integer"):
+        make_encoder("resnet18", resolution=64, weights="random", grid=0)
+
+
 def test_r3m_official_layout(tmp_path):
     """R3M's model.pt: {"r3m": DataParallel(R3M).state_dict()}, trunk under module.convnet.*."""
     import torchvision

@@ -13,8 +13,9 @@ from dinowm_rl.errors import ConfigError
 
 log = logging.getLogger(__name__)
 
-#: what a latent token stands for: a patch of the image, the CLS token, or a globally pooled vector
-FEATURES = ("patch", "cls", "pooled")
+#: what a latent token stands for: a patch of the image, the CLS token, a globally pooled vector, or a
+#: cell of a conv feature map average-pooled to a coarse grid
+FEATURES = ("patch", "cls", "pooled", "grid")
 IMAGENET_MEAN = (0.485, 0.456, 0.406)
 IMAGENET_STD = (0.229, 0.224, 0.225)
 

@@ -17,7 +17,7 @@ import torch
 
 from dinowm_rl.encoders.base import IMAGENET_MEAN, IMAGENET_STD, EncoderInfo, check_resolution, normalisation
 from dinowm_rl.encoders.registry import ENCODERS, Bound
-from dinowm_rl.encoders.resnet import PooledResNetEncoder, trunk
+from dinowm_rl.encoders.resnet import ResNetEncoder, trunk
 from dinowm_rl.encoders.weights import HUB, build_and_load, fetch_weights
 from dinowm_rl.errors import CheckpointError, ConfigError
 
@@ -39,7 +39,7 @@ def r3m_layout(state: dict[str, torch.Tensor], weights: str) -> dict[str, torch.
 
 
 def r3m(name: str, resolution: int = 224, weights: str = HUB, seed: int = 0, mean: tuple | None = None,
-        std: tuple | None = None) -> PooledResNetEncoder:
+        std: tuple | None = None) -> ResNetEncoder:
     """R3M ``name`` (a row of ``VARIANTS``): one pooled token per frame (512-d for ResNet-18)."""
     arch, url = VARIANTS[name]
     resolution = check_resolution(name, resolution)
@@ -54,7 +54,7 @@ def r3m(name: str, resolution: int = 224, weights: str = HUB, seed: int = 0, mea
                          f"or a state dict of torchvision.models.{arch}", convert=lambda s, _: r3m_layout(s, weights))
     info = EncoderInfo(name=name, weights_id=weights_id, resolution=resolution, mean=mean, std=std, num_patches=1,
                        emb_dim=net.inplanes, feature="pooled", arch=f"r3m_{arch}")
-    return PooledResNetEncoder(net, info)
+    return ResNetEncoder(net, info)
 
 
 for _name in VARIANTS:
