@@ -8,6 +8,7 @@ not after 100 epochs.
 from __future__ import annotations
 
 import dataclasses
+import inspect
 import logging
 import os
 from dataclasses import dataclass
@@ -185,18 +186,25 @@ def _user_key(key: str) -> str:
 
 def _option_defaults(saved: dict) -> dict:
     """``{"model_options.<key>": default}`` of the checkpoint's model entry's options dataclass,
-    and ``{"decoder.<key>": default}`` of the decoder section.
+    ``{"encoder_options.<key>": default}`` of its encoder factory's keyword arguments, and
+    ``{"decoder.<key>": default}`` of the decoder section.
 
     An option added after a checkpoint was written is absent from that checkpoint; its default
     is, by the rule every new option follows, the behaviour the checkpoint was trained with."""
-    decoder = {f"decoder.{f.name}": f.default for f in dataclasses.fields(DecoderConfig)
-               if f.default is not dataclasses.MISSING}
+    defaults = {f"decoder.{f.name}": f.default for f in dataclasses.fields(DecoderConfig)
+                if f.default is not dataclasses.MISSING}
+    try:
+        factory = encoder_factory(saved.get("encoder", {}).get("name", "dinov2_vits14"))
+        defaults.update({f"encoder_options.{n}": p.default for n, p in inspect.signature(factory).parameters.items()
+                         if n not in ENCODER_COMMON and p.default is not inspect.Parameter.empty})
+    except UnknownNameError:  # an unknown encoder name is reported by the comparison itself
+        pass
     try:
         entry = MODELS.get(saved.get("model", {}).get("name", "dinowm"))
     except UnknownNameError:  # an unknown model name is reported by the comparison itself
-        return decoder
-    return {**decoder, **{f"model_options.{f.name}": f.default for f in dataclasses.fields(entry.options)
-                          if f.default is not dataclasses.MISSING}}
+        return defaults
+    return {**defaults, **{f"model_options.{f.name}": f.default for f in dataclasses.fields(entry.options)
+                           if f.default is not dataclasses.MISSING}}
 
 
 def check_checkpoint_matches(path: Path, cfg: RunConfig, for_resume: bool) -> dict:

@@ -465,6 +465,26 @@ def test_checkpoint_from_before_an_option_existed_loads_at_its_default_only(work
         check_checkpoint_matches(old, tiny_settings(work, "model.predict_residual=true"), for_resume=False)
 
 
+def test_checkpoint_from_before_an_encoder_option_existed_loads_at_its_default_only(work):
+    """A ResNet-18 checkpoint written before ``encoder.layer``/``encoder.grid`` existed read the
+    pooled trunk: those options at their defaults match; another grid does not."""
+    import dataclasses
+
+    from dinowm_rl.pipeline import check_checkpoint_matches
+    from dinowm_rl.train.checkpoint import load_checkpoint, save_checkpoint
+
+    settings = tiny_settings(work, "encoder=resnet18")
+    assert settings.encoder_options == {"layer": 4, "grid": 1}
+    payload = load_checkpoint(work / "run" / "checkpoints" / "last.pt")
+    payload["config"]["encoder"] = dataclasses.asdict(settings)["encoder"]
+    payload["config"]["encoder_options"] = {}  # as written before the options existed
+    old = work / "old_resnet.pt"
+    save_checkpoint(old, payload)
+    check_checkpoint_matches(old, settings, for_resume=False)
+    with pytest.raises(CheckpointError, match="encoder.grid: checkpoint '<absent>', config 2"):
+        check_checkpoint_matches(old, tiny_settings(work, "encoder=resnet18", "encoder.grid=2"), for_resume=False)
+
+
 # -- 14. paths that cannot be created -----------------------------------------------------------
 @pytest.mark.parametrize("key", ["out_dir", "data.dir"])
 def test_paths_under_a_regular_file_name_the_key(tmp_path, recipe, key):
