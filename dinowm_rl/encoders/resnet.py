@@ -7,8 +7,8 @@
 Two options read an earlier or a spatial feature instead (``encoder.layer``, ``encoder.grid``):
 the output of stage ``layer`` (1-4; 4 is the whole trunk) average-pooled to a ``grid x grid`` map,
 ``grid ** 2`` tokens of that stage's width (64, 128, 256, 512 for ResNet-18), row-major. The
-default ``layer=4, grid=1`` is the paper's pooled feature; the quick preset's untrained ResNet-18
-uses ``layer=2, grid=4`` (docs/evaluation.md section 7d measures why).
+default ``layer=4, grid=1`` is the paper's pooled feature (docs/evaluation.md section 7c measures
+two spatial grids of the untrained ResNet-18 on PushT: they did not plan better).
 """
 from __future__ import annotations
 
