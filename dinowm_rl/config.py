@@ -151,6 +151,8 @@ class EvalConfig(Checked):
     # or plan once and execute the whole plan (the paper's open-loop rows)
     oracle: bool = True  # also run CEM in the real simulator (simulator state: an upper bound, not the method)
     oracle_episodes: int = field(default=0, metadata=NON_NEGATIVE)  # the oracle on the first N episodes only (0: all)
+    # processes rolling the oracles' candidates out (0: one per core, up to 4); the plans do not depend on it
+    oracle_workers: int = field(default=0, metadata=NON_NEGATIVE)
     # the planners' cost: final (goal distance at the horizon's end, the paper's) | horizon_sum (summed over
     # every step of the horizon); the oracle uses the same
     planning_cost: str = field(default="final", metadata=one_of("final", "horizon_sum"))

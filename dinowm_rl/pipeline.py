@@ -130,14 +130,21 @@ def planner_config_of(cfg: RunConfig):
 def oracle_config(cfg: RunConfig):
     """The simulator-CEM oracle with the configured planner's search sizes where it has them
     (horizon, samples, elites, iterations), so that its row answers "is the model or the planner
-    the limit?"; sampling seeded by ``eval.seed``; one env copy per core (up to 4) rolls candidates out."""
+    the limit?"; sampling seeded by ``eval.seed``; :func:`oracle_workers` processes roll candidates out."""
     from dinowm_rl.planners.oracle import OracleConfig
 
     sizes = {k: v for k, v in planner_options(cfg).items() if k in ("horizon", "num_candidates", "top_k", "optim_steps")}
-    # candidates roll out on one env copy per core (pymunk and MuJoCo release the GIL); same plans
-    pool = max(1, min(4, len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1))
     return OracleConfig(**sizes, seed=cfg.eval.seed, cost=cfg.eval.planning_cost,
-                        horizon_to_budget=cfg.eval.horizon_to_budget, pool=pool)
+                        horizon_to_budget=cfg.eval.horizon_to_budget, pool=oracle_workers(cfg))
+
+
+def oracle_workers(cfg: RunConfig) -> int:
+    """``eval.oracle_workers``, or for 0 one per core this process may use, up to 4: the processes
+    that roll the oracles' candidates out (the plans do not depend on it)."""
+    if cfg.eval.oracle_workers:
+        return cfg.eval.oracle_workers
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
+    return max(1, min(4, cores))
 
 
 def _check_creatable(folder: Path, key: str) -> None:

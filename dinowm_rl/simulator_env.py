@@ -14,13 +14,14 @@ State: ``sim_state`` ``(state_dim,)`` (the env's full state), ``goal_state`` ``(
 of the env's ``*_dist`` distances divided by their success thresholds.
 
 A step loops over the batch rows in Python on one env copy (planning 96 candidates x 3 tokens
-x 5 raw actions is 1,440 simulator steps): a CPU-bound upper bound, not a fast planner.
+x 5 raw actions is 1,440 simulator steps): a CPU-bound upper bound, not a fast planner. With
+``workers > 1`` a :class:`~dinowm_rl.envs.rollouts.RolloutPool` of worker processes shares the
+rows; the next states are the same, bit for bit.
 """
 from __future__ import annotations
 
 from typing import Callable
 
-import numpy as np
 import torch
 from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModule
@@ -30,6 +31,7 @@ from torchrl.envs import ModelBasedEnvBase
 
 from dinowm_rl.data.normalization import Normalizer
 from dinowm_rl.envs.base import GoalEnv
+from dinowm_rl.envs.rollouts import RolloutPool
 from dinowm_rl.model_env import PLANNING_COSTS
 from dinowm_rl.planners.oracle import state_cost, success_scales
 
@@ -37,23 +39,18 @@ from dinowm_rl.planners.oracle import state_cost, success_scales
 class SimulatorStep(nn.Module):
     """One token in the simulator for every batch row (a TensorDictModule body)."""
 
-    def __init__(self, env: GoalEnv, to_raw: Callable[[torch.Tensor], torch.Tensor], cost: str, scales: dict):
+    def __init__(self, rollouts: RolloutPool, to_raw: Callable[[torch.Tensor], torch.Tensor], cost: str,
+                 scales: dict):
         super().__init__()
-        self.env, self.to_raw, self.cost, self.scales = env, to_raw, cost, scales
+        self.rollouts, self.to_raw, self.cost, self.scales = rollouts, to_raw, cost, scales
 
     def forward(self, sim_state, goal_state, previous_distance, action):
         batch = sim_state.shape[:-1]
         states = sim_state.reshape(-1, sim_state.shape[-1]).double().numpy()
         raw = self.to_raw(action.reshape(-1, action.shape[-1]).float()).double().numpy()  # (N, f, a)
-        bound = self.env.action_max
-        nxt = np.empty_like(states)
-        for i, (s, token) in enumerate(zip(states, raw)):
-            self.env.set_state(s)
-            for a in token:
-                self.env._apply_action(np.clip(a, -bound, bound))
-            nxt[i] = self.env.get_state()
+        nxt = self.rollouts.states(states, raw[:, None])[:, 0]
         goals = goal_state.reshape(-1, goal_state.shape[-1]).double().numpy()
-        distance = torch.as_tensor(state_cost(self.env, goals, nxt, self.scales), dtype=torch.float32)
+        distance = torch.as_tensor(state_cost(self.rollouts.env, goals, nxt, self.scales), dtype=torch.float32)
         distance = distance.reshape(*batch, 1)
         reward = -distance if self.cost == "horizon_sum" else previous_distance - distance
         return torch.as_tensor(nxt, dtype=sim_state.dtype).reshape(sim_state.shape), reward, distance
@@ -63,13 +60,16 @@ class SimulatorModelEnv(ModelBasedEnvBase):
     """ORACLE (simulator state): plan in the real simulator with any TorchRL planner.
 
     Args:
-        make_env: factory of the real :class:`~dinowm_rl.envs.base.GoalEnv` (called once: the
-            copy that rolls candidates out; it is never rendered).
+        make_env: factory of the real :class:`~dinowm_rl.envs.base.GoalEnv` (called once here, and
+            once in each worker: the copies that roll candidates out; they are never rendered).
         frameskip: raw actions per token.
         action_norm: the dataset's action normaliser, so tokens are in the world model's units
             (and a planner's N(0, 1) samples are the same actions in both envs); ``None``: raw units.
         planning_cost: ``"final"`` or ``"horizon_sum"``, as :class:`~dinowm_rl.model_env.DinoWMEnv`.
         scales: divisors of the ``*_dist`` distances; ``None``: the env's success thresholds.
+        workers: processes rolling the batch rows out (1: this process). ``make_env`` must then be
+            picklable (a module-level function or a ``functools.partial`` of one, not a lambda);
+            the next states do not depend on it.
 
     Examples:
         >>> from torchrl.envs.utils import check_env_specs
@@ -87,15 +87,17 @@ class SimulatorModelEnv(ModelBasedEnvBase):
     uses_simulator_state = True
 
     def __init__(self, make_env: Callable[[], GoalEnv], frameskip: int, action_norm: Normalizer | None = None,
-                 planning_cost: str = "final", scales: dict | None = None, device="cpu"):
+                 planning_cost: str = "final", scales: dict | None = None, device="cpu", workers: int = 1):
         if planning_cost not in PLANNING_COSTS:
             raise ValueError(f"eval.planning_cost must be one of {PLANNING_COSTS}, got {planning_cost!r}")
-        sim = make_env()
+        rollouts = RolloutPool(make_env, workers)
+        sim = rollouts.env
         scales = {**success_scales(sim), **(scales or {})}
-        step = TensorDictModule(SimulatorStep(sim, self._to_raw, planning_cost, scales),
+        step = TensorDictModule(SimulatorStep(rollouts, self._to_raw, planning_cost, scales),
                                 in_keys=["sim_state", "goal_state", "goal_distance", "action"],
                                 out_keys=["sim_state", "reward", "goal_distance"])
         super().__init__(step, device=device, batch_size=torch.Size([]))
+        self.rollouts = rollouts
         self.frameskip, self.action_norm, self.sim, self.scales = frameskip, action_norm, sim, scales
         d = sim.state_dim
         self.observation_spec = Composite(sim_state=Unbounded((d,)), goal_state=Unbounded((d,)),
@@ -148,5 +150,5 @@ class SimulatorModelEnv(ModelBasedEnvBase):
         return tensordict
 
     def close(self, *args, **kwargs):
-        self.sim.close()
+        self.rollouts.close()
         return super().close(*args, **kwargs)

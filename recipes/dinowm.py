@@ -16,6 +16,7 @@ from __future__ import annotations
 import logging
 import sys
 import time
+from functools import partial
 from pathlib import Path
 
 import hydra
@@ -134,7 +135,7 @@ def evaluate(settings: RunConfig, encoder, device, out: Path, dataset=None, worl
     # eval.oracle_episodes > 0: the simulator oracle (the costliest row on CPU) on the first N episodes only
     oracle_on = episodes[: ev.oracle_episodes] if ev.oracle_episodes else episodes
     if ev.oracle:  # the same episodes, budget and search sizes, planned in the real simulator
-        oracle = run_oracle_protocol(lambda: pipeline.make_eval_env(settings), probe, oracle_on,
+        oracle = run_oracle_protocol(partial(pipeline.make_eval_env, settings), probe, oracle_on,
                                      min(setup.budget_tokens, setup.horizon) if ev.mode == "open_loop"
                                      else setup.budget_tokens, settings.env.frameskip,
                                      pipeline.oracle_config(settings), progress=settings.progress and world.is_main,

@@ -72,6 +72,24 @@ def test_simulator_model_env_specs_and_costs():
     assert summed[0, 0] < summed[0, 1] and summed[0, 1] > 0  # summed distances are positive
 
 
+def test_simulator_model_env_in_worker_processes_reaches_the_same_states():
+    """``workers=2``: two spawned processes share the rows; costs equal one process's, bit for bit."""
+    from functools import partial
+
+    from dinowm_rl.evaluation.diagnosis import candidate_costs
+
+    point = partial(make_env, "point", render_size=8)
+    state = SimulatorModelEnv(point, frameskip=2).make_state(torch.zeros(2, 2), torch.tensor([[0.2, 0.0], [0, -0.3]]))
+    actions = torch.randn(2, 8, 3, 4, generator=torch.Generator().manual_seed(0))  # 2 episodes x 8 candidates x 3 tokens
+    one, two = SimulatorModelEnv(point, frameskip=2), SimulatorModelEnv(point, frameskip=2, workers=2)
+    try:
+        torch.testing.assert_close(candidate_costs(two, state, actions), candidate_costs(one, state, actions),
+                                   rtol=0, atol=0)
+        assert two.rollouts._executor is not None  # the rows did go to the workers
+    finally:
+        one.close(), two.close()
+
+
 def test_rank_correlation_is_one_for_the_simulator_as_its_own_model():
     sim, reference = _point_sim(), _point_sim()
     state = sim.make_state(torch.zeros(3, 2), torch.tensor([[0.2, 0.0], [0.0, -0.2], [-0.1, 0.1]]))

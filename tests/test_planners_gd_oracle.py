@@ -248,7 +248,7 @@ def test_examples_run(name):
     assert result.attempted > 0 and result.failed == 0
 
 
-def test_oracle_threads_split_candidates_without_changing_the_plan():
+def test_oracle_processes_split_candidates_without_changing_the_plan():
     env = pusht()
     start = np.array([256, 238, 256, 256, 0, 0, 0.0])
     goal = replay(env, start, np.tile([0, 40.0], (2, 5, 1)))
@@ -256,6 +256,21 @@ def test_oracle_threads_split_candidates_without_changing_the_plan():
     for pool in (1, 2):
         oracle = SimulatorCEM(pusht, OracleConfig(num_candidates=16, top_k=4, optim_steps=2, seed=3, pool=pool))
         plans.append((oracle.plan_raw(start, goal, horizon_tokens=2, frameskip=5), oracle.last_cost))
+        assert (oracle.pool._executor is not None) == (pool == 2)  # two worker processes did roll out
         oracle.close()
     np.testing.assert_array_equal(plans[0][0], plans[1][0])
     assert plans[0][1] == plans[1][1]
+
+
+def test_a_rollout_pool_kept_across_episodes_stays_open_and_a_lambda_cannot_go_to_workers():
+    from dinowm_rl.envs.rollouts import RolloutPool
+
+    cfg = OracleConfig(horizon=2, num_candidates=8, top_k=2, optim_steps=1, seed=0)
+    with RolloutPool(pusht) as pool:
+        start = np.array([256, 238, 256, 256, 0, 0, 0.0])
+        for _ in range(2):  # the oracle of each episode uses the shared copies and leaves them open
+            final = run_oracle_episode(pusht, start, start, budget_tokens=1, frameskip=5, cfg=cfg, rollouts=pool)
+            assert final.shape == (7,)
+        assert pool.states(start, np.zeros((1, 1, 5, 2))).shape == (1, 1, 7)
+    with pytest.raises(ValueError, match="picklable make_env"):
+        RolloutPool(lambda: pusht(), workers=2)

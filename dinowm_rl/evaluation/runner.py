@@ -95,16 +95,20 @@ def run_oracle_protocol(make_env, scorer, episodes: list[EvalEpisode], budget_to
     scored by ``scorer`` as every other row. An upper bound on what a perfect world model could
     reach with this search, never a result of the method. Every episode's search is seeded
     alike, so under torchrun each rank takes every ``N``-th episode and the rows are the same."""
+    from dinowm_rl.envs.rollouts import RolloutPool
     from dinowm_rl.planners.oracle import run_oracle_episode
 
     world = world if world is not None else World()
     scores = []
     t0 = time.time()
     mine = [episodes[i] for i in world.shard(torch.arange(len(episodes))).tolist()]
-    for ep in tqdm(mine, desc="oracle (simulator state)", unit="ep", disable=not progress):
-        final = run_oracle_episode(make_env, ep.start_state, ep.goal_state, budget_tokens, frameskip, config)
-        verdict = scorer.score(ep.goal_state, final)
-        scores.append({"episode": ep.index, **{k: (bool(v) if k == "success" else float(v)) for k, v in verdict.items()}})
+    with RolloutPool(make_env, config.pool) as rollouts:  # worker processes start once for every episode
+        for ep in tqdm(mine, desc="oracle (simulator state)", unit="ep", disable=not progress):
+            final = run_oracle_episode(make_env, ep.start_state, ep.goal_state, budget_tokens, frameskip, config,
+                                       rollouts=rollouts)
+            verdict = scorer.score(ep.goal_state, final)
+            scores.append({"episode": ep.index,
+                           **{k: (bool(v) if k == "success" else float(v)) for k, v in verdict.items()}})
     (scores,) = _gathered(world, scores)
     return {**summarize(scores), "episodes": scores, "seconds": time.time() - t0,
             "uses_simulator_state": True}

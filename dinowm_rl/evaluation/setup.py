@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import logging
 from dataclasses import dataclass, field
+from functools import partial
 from pathlib import Path
 from typing import Callable
 
@@ -90,9 +91,9 @@ def simulator_env(settings: RunConfig, payload: dict):
     tokens (its action normaliser) and ``eval.planning_cost``, so any planner plans in it unchanged."""
     from dinowm_rl.simulator_env import SimulatorModelEnv
 
-    return SimulatorModelEnv(lambda: pipeline.make_eval_env(settings), settings.env.frameskip,
+    return SimulatorModelEnv(partial(pipeline.make_eval_env, settings), settings.env.frameskip,
                              action_norm=Normalizer.from_dict(payload["normalizers"]["action"]),
-                             planning_cost=settings.eval.planning_cost)
+                             planning_cost=settings.eval.planning_cost, workers=pipeline.oracle_workers(settings))
 
 
 def prepare_evaluation(settings: RunConfig, encoder, device, dataset=None, world: World | None = None) -> EvalSetup:

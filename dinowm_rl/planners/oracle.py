@@ -7,8 +7,9 @@ the real dynamics with this search budget, never a result of the method; report 
 "oracle (simulator state)".
 
 It plans in raw env actions, so it needs no action normaliser and no model: a candidate is a
-``(horizon_tokens, frameskip, a)`` array of raw actions, rolled out on one of a small pool of
-env instances (``set_state`` to the start, then the env's control steps, nothing rendered) and
+``(horizon_tokens, frameskip, a)`` array of raw actions, rolled out by a
+:class:`~dinowm_rl.envs.rollouts.RolloutPool` (``set_state`` to the start, then the env's control
+steps, nothing rendered; in ``pool`` worker processes when ``pool > 1``) and
 scored by :func:`state_cost` on its final state (``cost="final"``) or summed over the state after
 every token (``cost="horizon_sum"``, as ``eval.planning_cost`` for the model's planners).
 :func:`run_oracle_episode` runs it as MPC (replanning after every executed token) on a real env
@@ -17,7 +18,6 @@ and returns the final state.
 from __future__ import annotations
 
 import math
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from typing import Callable, Mapping
 
@@ -25,6 +25,7 @@ import numpy as np
 
 from dinowm_rl.config import NON_NEGATIVE, POSITIVE, Checked, check_that, one_of
 from dinowm_rl.envs.base import GoalEnv, to_numpy
+from dinowm_rl.envs.rollouts import RolloutPool
 from dinowm_rl.errors import ConfigError
 
 
@@ -85,7 +86,7 @@ class OracleConfig(Checked):
     min_std: float = field(default=0.0, metadata=NON_NEGATIVE)  # std floor, as a fraction of action_max
     warm_start: bool = True  # start each MPC plan's mean from the previous plan, shifted by one token
     scales: dict | None = None  # divisors of the env's *_dist distances; None: the env's success thresholds
-    pool: int = field(default=1, metadata=POSITIVE)  # env instances rolling candidates out, one thread each when > 1
+    pool: int = field(default=1, metadata=POSITIVE)  # processes rolling candidates out (1: this one; see RolloutPool)
     seed: int | None = None  # CEM sampling seed; None draws from OS entropy
     cost: str = field(default="final", metadata=one_of("final", "horizon_sum"))  # final state | every token's state
     horizon_to_budget: bool = True  # plans never look past the budget: horizon = min(horizon, tokens left)
@@ -116,55 +117,34 @@ class SimulatorCEM:
         True
     """
 
-    def __init__(self, make_env: Callable[[], GoalEnv], cfg: OracleConfig | None = None):
+    def __init__(self, make_env: Callable[[], GoalEnv], cfg: OracleConfig | None = None,
+                 rollouts: RolloutPool | None = None):
         self.make_env = make_env
         self.cfg = cfg if cfg is not None else OracleConfig()
         self.rng = np.random.default_rng(self.cfg.seed)
-        self._envs: list[GoalEnv] = []
-        self._executor: ThreadPoolExecutor | None = None
+        self._rollouts, self._owns_rollouts = rollouts, rollouts is None
         self.last_cost = math.inf  # cost of the returned plan's final state
         self.rollouts = 0  # candidate sequences simulated so far
 
     @property
-    def envs(self) -> list[GoalEnv]:
-        if not self._envs:
-            self._envs = [self.make_env() for _ in range(self.cfg.pool)]
-        return self._envs
+    def pool(self) -> RolloutPool:
+        """The env copies rolling candidates out: the one passed in, else ``cfg.pool`` made lazily."""
+        if self._rollouts is None:
+            self._rollouts = RolloutPool(self.make_env, self.cfg.pool)
+        return self._rollouts
 
     def scales(self) -> dict[str, float]:
         """The distance divisors: the env's success thresholds, overridden by ``cfg.scales``."""
-        return {**success_scales(self.envs[0]), **(self.cfg.scales or {})}
+        return {**success_scales(self.pool.env), **(self.cfg.scales or {})}
 
     # -- simulation --------------------------------------------------------------------------
-    @staticmethod
-    def _simulate(env: GoalEnv, start_state: np.ndarray, actions: np.ndarray) -> np.ndarray:
-        """States ``(n, T, state_dim)`` after each token of raw action tokens ``(n, T, frameskip, a)``
-        from ``start_state``."""
-        states = np.empty((*actions.shape[:2], env.state_dim), dtype=np.float64)
-        bound = env.action_max
-        for i, sequence in enumerate(actions):
-            env.set_state(start_state)
-            for t, token in enumerate(sequence):
-                for a in token:  # what GoalEnv._step does, minus the observation (no rendering)
-                    env._apply_action(np.clip(a, -bound, bound))
-                states[i, t] = env.get_state()
-        return states
-
     def rollout_states(self, start_state, actions: np.ndarray) -> np.ndarray:
         """States ``(N, T, state_dim)`` after each token of candidates ``(N, T, frameskip, a)``
         (a ``(N, steps, a)`` array counts as one token of ``steps`` actions)."""
         actions = np.asarray(actions, dtype=np.float64)
         tokens = actions if actions.ndim == 4 else actions[:, None]
-        start = to_numpy(start_state)
-        envs = self.envs
         self.rollouts += len(tokens)
-        if len(envs) == 1:
-            return self._simulate(envs[0], start, tokens)
-        if self._executor is None:
-            self._executor = ThreadPoolExecutor(len(envs))
-        chunks = np.array_split(np.arange(len(tokens)), len(envs))
-        parts = self._executor.map(lambda ec: self._simulate(ec[0], start, tokens[ec[1]]), zip(envs, chunks))
-        return np.concatenate(list(parts), axis=0)
+        return self.pool.states(to_numpy(start_state), tokens)
 
     def rollout_final_states(self, start_state, actions: np.ndarray) -> np.ndarray:
         """Final states ``(N, state_dim)`` of candidates ``(N, T, frameskip, a)`` (or ``(N, steps, a)``)."""
@@ -176,7 +156,7 @@ class SimulatorCEM:
         states = self.rollout_states(start_state, actions)  # (N, T, state_dim)
         if self.cfg.cost == "final":
             states = states[:, -1:]
-        return state_cost(self.envs[0], to_numpy(goal_state), states, self.scales()).sum(axis=1)
+        return state_cost(self.pool.env, to_numpy(goal_state), states, self.scales()).sum(axis=1)
 
     # -- planning ----------------------------------------------------------------------------
     def plan_raw(self, start_state, goal_state, horizon_tokens: int, frameskip: int,
@@ -188,7 +168,7 @@ class SimulatorCEM:
         plan never costs more than ``init``); zeros otherwise. The result is the lowest-cost
         candidate simulated over all iterations (the simulator is deterministic: no re-scoring).
         """
-        cfg, env = self.cfg, self.envs[0]
+        cfg, env = self.cfg, self.pool.env
         bound, a_dim = env.action_max, env.action_dim
         shape = (horizon_tokens, frameskip, a_dim)
         mean = np.zeros(shape) if init is None else np.clip(np.asarray(init, dtype=np.float64), -bound, bound)
@@ -206,16 +186,15 @@ class SimulatorCEM:
         return best
 
     def close(self) -> None:
-        if self._executor is not None:
-            self._executor.shutdown()
-            self._executor = None
-        for env in self._envs:
-            env.close()
-        self._envs = []
+        """Close the env copies this oracle made (a pool passed in stays open for its owner)."""
+        if self._owns_rollouts and self._rollouts is not None:
+            self._rollouts.close()
+            self._rollouts = None
 
 
 def run_oracle_episode(make_env: Callable[[], GoalEnv], start_state, goal_state, budget_tokens: int,
-                       frameskip: int, cfg: OracleConfig | None = None, return_costs: bool = False):
+                       frameskip: int, cfg: OracleConfig | None = None, return_costs: bool = False,
+                       rollouts: RolloutPool | None = None):
     """ORACLE MPC episode (simulator state): from ``start_state`` towards ``goal_state``, plan with
     :class:`SimulatorCEM`, execute the first token (``frameskip`` raw actions) on a real env from
     ``make_env``, replan from the new true state, for ``budget_tokens`` tokens.
@@ -223,7 +202,8 @@ def run_oracle_episode(make_env: Callable[[], GoalEnv], start_state, goal_state,
     Returns the final state ``(state_dim,)`` float64 (judge it with ``env.score(goal, final)``),
     and with ``return_costs`` also the planned cost of each plan, a list. With
     ``cfg.horizon_to_budget`` plans never look beyond the budget: the horizon shrinks to the
-    tokens left.
+    tokens left. ``rollouts``: a pool kept across episodes (worker processes start once); ``None``:
+    the oracle makes its own ``cfg.pool``.
 
     Examples:
         >>> from dinowm_rl.envs import make_env
@@ -234,7 +214,7 @@ def run_oracle_episode(make_env: Callable[[], GoalEnv], start_state, goal_state,
         True
     """
     cfg = cfg if cfg is not None else OracleConfig()
-    oracle = SimulatorCEM(make_env, cfg)
+    oracle = SimulatorCEM(make_env, cfg, rollouts=rollouts)
     env = make_env()  # the "real" episode: continuous physics, no set_state after the start
     try:
         env.set_state(to_numpy(start_state))
