@@ -51,6 +51,7 @@ eval:
   precision: auto         # auto | fp32 | bf16: the world model's arithmetic while planning (auto: bf16 where native)
   mode: mpc               # mpc: replan every actions_per_plan tokens | open_loop: plan once, execute the whole plan
   oracle: true            # also plan in the real simulator (uses simulator state: an upper bound, not the method)
+  oracle_workers: 0       # processes rolling the oracle's candidates out (0: one per core, up to 4; same plans)
   checkpoint: null        # world model to plan with when `train` is not a stage (null: ${out_dir}/checkpoints/last.pt)
 
 hydra:
