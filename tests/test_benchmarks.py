@@ -139,3 +139,12 @@ def test_model_speed_prints_json_per_model(capsys):
     assert last_json(capsys)["models"].keys() == {"tdmpc2", "iris"}
     for row in out["models"].values():
         assert row["params"] > 0 and row["samples_per_s"] > 0 and row["frame_shape"] == [16, 16, 3]
+
+
+def test_oracle_speed_prints_json_and_the_same_states_in_every_mode(capsys):
+    out = load("oracle_speed").main(["--env", "point", "--workers", "1", "2", "--candidates", "8", "--horizon", "2",
+                                     "--frameskip", "2", "--repeats", "1"])
+    assert json.loads(capsys.readouterr().out.strip().splitlines()[-1]) == out
+    assert [(r["mode"], r["workers"]) for r in out["runs"]] == [("processes", 1), ("processes", 2), ("threads", 2)]
+    assert out["same_states"] and all(r["tokens_per_s"] > 0 for r in out["runs"])
+
