@@ -274,3 +274,23 @@ def test_a_rollout_pool_kept_across_episodes_stays_open_and_a_lambda_cannot_go_t
         assert pool.states(start, np.zeros((1, 1, 5, 2))).shape == (1, 1, 7)
     with pytest.raises(ValueError, match="picklable make_env"):
         RolloutPool(lambda: pusht(), workers=2)
+
+
+def test_rollout_workers_that_cannot_build_the_env_fall_back_to_this_process(caplog, monkeypatch):
+    """An env registered at run time is unknown to spawned workers: the pool warns and rolls out here."""
+    from functools import partial
+
+    from dinowm_rl.envs import ENVS
+    from dinowm_rl.envs.point import PointEnv
+    from dinowm_rl.envs.rollouts import RolloutPool
+
+    monkeypatch.setitem(ENVS._entries, "point_registered_in_this_process_only", PointEnv)  # removed afterwards
+    factory = partial(make_env, "point_registered_in_this_process_only", render_size=8)
+    starts, tokens = np.zeros((4, 2)), np.full((4, 2, 3, 2), 0.05)
+    with RolloutPool(factory, workers=1) as here, RolloutPool(factory, workers=2) as pool:
+        expected = here.states(starts, tokens)
+        with caplog.at_level("WARNING", logger="dinowm_rl.envs.rollouts"):
+            np.testing.assert_array_equal(pool.states(starts, tokens), expected)
+        assert "rolling out in this process" in caplog.text and pool.workers == 1
+        np.testing.assert_array_equal(pool.states(starts, tokens), expected)  # later batches stay here
+

@@ -11,14 +11,18 @@ states are the same, bit for bit, as with one process.
 """
 from __future__ import annotations
 
+import logging
 import multiprocessing
 import pickle
 from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures.process import BrokenProcessPool
 from typing import Callable
 
 import numpy as np
 
 from dinowm_rl.envs.base import GoalEnv
+
+log = logging.getLogger(__name__)
 
 
 def roll_out(env: GoalEnv, starts: np.ndarray, tokens: np.ndarray) -> np.ndarray:
@@ -27,7 +31,7 @@ def roll_out(env: GoalEnv, starts: np.ndarray, tokens: np.ndarray) -> np.ndarray
     states = np.empty((*tokens.shape[:2], env.state_dim), dtype=np.float64)
     bound = env.action_max
     for i, (start, sequence) in enumerate(zip(starts, tokens)):
-        env.set_state(start)
+        env.set_state(np.array(start))  # a copy: set_state may write into its argument, rows may share one start
         for t, token in enumerate(sequence):
             for a in token:  # what GoalEnv._step does, minus the observation (no rendering)
                 env._apply_action(np.clip(a, -bound, bound))
@@ -55,6 +59,9 @@ class RolloutPool:
         make_env: factory of the real env; with ``workers > 1`` it must be picklable (a
             module-level function or a ``functools.partial`` of one, not a lambda).
         workers: processes rolling rows out; batches of fewer than ``2 * workers`` rows run here.
+            If the workers cannot start (``make_env`` fails there, e.g. for an env registered at
+            run time, which a spawned process does not know), a warning says so and every later
+            batch runs here: the results are the same.
 
     Examples:
         >>> from functools import partial
@@ -91,8 +98,16 @@ class RolloutPool:
             self._executor = ProcessPoolExecutor(self.workers, mp_context=multiprocessing.get_context("spawn"),
                                                  initializer=_start_worker, initargs=(self.make_env,))
         chunks = np.array_split(np.arange(len(tokens)), self.workers)
-        parts = self._executor.map(_worker_roll_out, [starts[c] for c in chunks], [tokens[c] for c in chunks])
-        return np.concatenate(list(parts), axis=0)
+        try:
+            parts = list(self._executor.map(_worker_roll_out, [starts[c] for c in chunks], [tokens[c] for c in chunks]))
+        except BrokenProcessPool as err:
+            log.warning("the %d roll-out worker processes failed (%s; a worker's traceback is above): rolling out in "
+                        "this process from now on, with the same results. An env registered at run time is unknown "
+                        "to spawned workers; eval.oracle_workers=1 skips them.", self.workers, err)
+            self._executor.shutdown(cancel_futures=True)
+            self._executor, self.workers = None, 1
+            return roll_out(self.env, starts, tokens)
+        return np.concatenate(parts, axis=0)
 
     def close(self) -> None:
         if self._executor is not None:
