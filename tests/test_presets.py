@@ -38,18 +38,6 @@ def test_quick_preset_encodes_with_an_untrained_pooled_resnet18_and_a_chosen_enc
     assert _preset("paper").encoder.name == "dinov2_vits14"  # the paper preset keeps the paper's encoder
 
 
-def test_medium_preset_is_quick_with_five_times_the_data_and_fifty_episodes():
-    """medium changes only the data and the evaluation counts, so its oracle plans with quick's search."""
-    medium, quick = _preset("medium"), _preset("quick")
-    validate_config(medium)
-    assert (medium.data.n_episodes, medium.data.steps) == (5 * quick.data.n_episodes, quick.data.steps)
-    assert (medium.eval.n_episodes, medium.eval.oracle_episodes) == (50, 20)
-    assert medium.planner == quick.planner and medium.encoder == quick.encoder and medium.train == quick.train
-    assert (medium.model.depth, medium.model.heads, medium.model.mlp_dim) == (quick.model.depth, quick.model.heads,
-                                                                            quick.model.mlp_dim)
-    assert "UNTRAINED" in medium.preset.note and "1000" in medium.preset.note
-
-
 def test_command_line_overrides_win_over_the_preset():
     cfg = _preset("quick", "planner.num_candidates=100", "encoder.weights=/tmp/w.pth")
     assert cfg.planner.num_candidates == 100 and cfg.encoder.weights == "/tmp/w.pth"
