@@ -572,3 +572,17 @@ def test_in_process_outputs_share_one_mode(trained):
     modes = {p.name: stat.S_IMODE(p.stat().st_mode) for p in [*out.iterdir(), *(out / "checkpoints").iterdir()]
              if p.is_file()}
     assert modes == {name: 0o666 & ~umask for name in modes}
+
+
+def test_a_marker_another_rank_is_writing_is_not_a_foreign_file(tmp_path):
+    """Under torchrun, rank 1 may list ``out_dir`` while rank 0 writes its ownership marker
+    atomically (a ``.dinowm-rl.json.tmp-<pid>`` file): that temp file is ours, any other is not."""
+    from dinowm_rl.data.atomic import OWNER_MARKER, check_replaceable
+    from dinowm_rl.errors import DataError
+
+    (tmp_path / f".{OWNER_MARKER}.tmp-12345").write_text("{")
+    check_replaceable(tmp_path, "run", "out_dir")
+    (tmp_path / "notes.txt").write_text("mine")
+    with pytest.raises(DataError, match="notes.txt"):
+        check_replaceable(tmp_path, "run", "out_dir")
+

@@ -101,6 +101,8 @@ def check_replaceable(folder: Path, kind: str, key: str, ignore: tuple[str, ...]
         raise DataError(f"{key}={str(folder)!r} is a file, not a folder; choose another `{key}`.")
     if owner_kind(folder) == kind:
         return
+    # another process of ours (a torchrun rank) may be writing the marker right now: its temp file is ours
+    ignore = (*ignore, f".{OWNER_MARKER}.tmp-*")
     foreign = sorted(p.name for p in folder.iterdir() if not any(fnmatch.fnmatch(p.name, pat) for pat in ignore))
     if foreign:
         shown = ", ".join(foreign[:3]) + (", ..." if len(foreign) > 3 else "")

@@ -103,9 +103,12 @@ class SimulatorCEM:
     **Uses simulator state**: an upper bound for comparison, not a result of the method.
 
     Args:
-        make_env: factory of real :class:`~dinowm_rl.envs.base.GoalEnv`\\ s (called ``cfg.pool``
-            times, lazily); they are only ``set_state`` and stepped, never rendered.
+        make_env: factory of real :class:`~dinowm_rl.envs.base.GoalEnv`\\ s (once here and once in
+            each of ``cfg.pool`` worker processes, lazily; picklable when ``cfg.pool > 1``); they
+            are only ``set_state`` and stepped, never rendered.
         cfg: :class:`OracleConfig`.
+        rollouts: a :class:`~dinowm_rl.envs.rollouts.RolloutPool` to use (and leave open) instead
+            of making one: worker processes then start once for many episodes.
 
     Examples:
         >>> from dinowm_rl.envs import make_env
