@@ -39,18 +39,18 @@ from dinowm_rl.planners.oracle import state_cost, success_scales
 class SimulatorStep(nn.Module):
     """One token in the simulator for every batch row (a TensorDictModule body)."""
 
-    def __init__(self, rollouts: RolloutPool, to_raw: Callable[[torch.Tensor], torch.Tensor], cost: str,
+    def __init__(self, rollout_pool: RolloutPool, to_raw: Callable[[torch.Tensor], torch.Tensor], cost: str,
                  scales: dict):
         super().__init__()
-        self.rollouts, self.to_raw, self.cost, self.scales = rollouts, to_raw, cost, scales
+        self.rollout_pool, self.to_raw, self.cost, self.scales = rollout_pool, to_raw, cost, scales
 
     def forward(self, sim_state, goal_state, previous_distance, action):
         batch = sim_state.shape[:-1]
         states = sim_state.reshape(-1, sim_state.shape[-1]).double().numpy()
         raw = self.to_raw(action.reshape(-1, action.shape[-1]).float()).double().numpy()  # (N, f, a)
-        nxt = self.rollouts.states(states, raw[:, None])[:, 0]
+        nxt = self.rollout_pool.states(states, raw[:, None])[:, 0]
         goals = goal_state.reshape(-1, goal_state.shape[-1]).double().numpy()
-        distance = torch.as_tensor(state_cost(self.rollouts.env, goals, nxt, self.scales), dtype=torch.float32)
+        distance = torch.as_tensor(state_cost(self.rollout_pool.env, goals, nxt, self.scales), dtype=torch.float32)
         distance = distance.reshape(*batch, 1)
         reward = -distance if self.cost == "horizon_sum" else previous_distance - distance
         return torch.as_tensor(nxt, dtype=sim_state.dtype).reshape(sim_state.shape), reward, distance
@@ -90,14 +90,14 @@ class SimulatorModelEnv(ModelBasedEnvBase):
                  planning_cost: str = "final", scales: dict | None = None, device="cpu", workers: int = 1):
         if planning_cost not in PLANNING_COSTS:
             raise ValueError(f"eval.planning_cost must be one of {PLANNING_COSTS}, got {planning_cost!r}")
-        rollouts = RolloutPool(make_env, workers)
-        sim = rollouts.env
+        rollout_pool = RolloutPool(make_env, workers)
+        sim = rollout_pool.env
         scales = {**success_scales(sim), **(scales or {})}
-        step = TensorDictModule(SimulatorStep(rollouts, self._to_raw, planning_cost, scales),
+        step = TensorDictModule(SimulatorStep(rollout_pool, self._to_raw, planning_cost, scales),
                                 in_keys=["sim_state", "goal_state", "goal_distance", "action"],
                                 out_keys=["sim_state", "reward", "goal_distance"])
         super().__init__(step, device=device, batch_size=torch.Size([]))
-        self.rollouts = rollouts
+        self.rollout_pool = rollout_pool
         self.frameskip, self.action_norm, self.sim, self.scales = frameskip, action_norm, sim, scales
         d = sim.state_dim
         self.observation_spec = Composite(sim_state=Unbounded((d,)), goal_state=Unbounded((d,)),
@@ -150,5 +150,5 @@ class SimulatorModelEnv(ModelBasedEnvBase):
         return tensordict
 
     def close(self, *args, **kwargs):
-        self.rollouts.close()
+        self.rollout_pool.close()
         return super().close(*args, **kwargs)

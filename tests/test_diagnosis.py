@@ -85,7 +85,7 @@ def test_simulator_model_env_in_worker_processes_reaches_the_same_states():
     try:
         torch.testing.assert_close(candidate_costs(two, state, actions), candidate_costs(one, state, actions),
                                    rtol=0, atol=0)
-        assert two.rollouts._executor is not None  # the rows did go to the workers
+        assert two.rollout_pool._executor is not None  # the rows did go to the workers
     finally:
         one.close(), two.close()
 

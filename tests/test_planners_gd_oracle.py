@@ -269,7 +269,7 @@ def test_a_rollout_pool_kept_across_episodes_stays_open_and_a_lambda_cannot_go_t
     with RolloutPool(pusht) as pool:
         start = np.array([256, 238, 256, 256, 0, 0, 0.0])
         for _ in range(2):  # the oracle of each episode uses the shared copies and leaves them open
-            final = run_oracle_episode(pusht, start, start, budget_tokens=1, frameskip=5, cfg=cfg, rollouts=pool)
+            final = run_oracle_episode(pusht, start, start, budget_tokens=1, frameskip=5, cfg=cfg, rollout_pool=pool)
             assert final.shape == (7,)
         assert pool.states(start, np.zeros((1, 1, 5, 2))).shape == (1, 1, 7)
     with pytest.raises(ValueError, match="picklable make_env"):

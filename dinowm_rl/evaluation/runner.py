@@ -102,10 +102,10 @@ def run_oracle_protocol(make_env, scorer, episodes: list[EvalEpisode], budget_to
     scores = []
     t0 = time.time()
     mine = [episodes[i] for i in world.shard(torch.arange(len(episodes))).tolist()]
-    with RolloutPool(make_env, config.pool) as rollouts:  # worker processes start once for every episode
+    with RolloutPool(make_env, config.pool) as rollout_pool:  # worker processes start once for every episode
         for ep in tqdm(mine, desc="oracle (simulator state)", unit="ep", disable=not progress):
             final = run_oracle_episode(make_env, ep.start_state, ep.goal_state, budget_tokens, frameskip, config,
-                                       rollouts=rollouts)
+                                       rollout_pool=rollout_pool)
             verdict = scorer.score(ep.goal_state, final)
             scores.append({"episode": ep.index,
                            **{k: (bool(v) if k == "success" else float(v)) for k, v in verdict.items()}})

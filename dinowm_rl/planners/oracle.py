@@ -107,7 +107,7 @@ class SimulatorCEM:
             each of ``cfg.pool`` worker processes, lazily; picklable when ``cfg.pool > 1``); they
             are only ``set_state`` and stepped, never rendered.
         cfg: :class:`OracleConfig`.
-        rollouts: a :class:`~dinowm_rl.envs.rollouts.RolloutPool` to use (and leave open) instead
+        rollout_pool: a :class:`~dinowm_rl.envs.rollouts.RolloutPool` to use (and leave open) instead
             of making one: worker processes then start once for many episodes.
 
     Examples:
@@ -121,20 +121,20 @@ class SimulatorCEM:
     """
 
     def __init__(self, make_env: Callable[[], GoalEnv], cfg: OracleConfig | None = None,
-                 rollouts: RolloutPool | None = None):
+                 rollout_pool: RolloutPool | None = None):
         self.make_env = make_env
         self.cfg = cfg if cfg is not None else OracleConfig()
         self.rng = np.random.default_rng(self.cfg.seed)
-        self._rollouts, self._owns_rollouts = rollouts, rollouts is None
+        self._pool, self._owns_pool = rollout_pool, rollout_pool is None
         self.last_cost = math.inf  # cost of the returned plan's final state
         self.rollouts = 0  # candidate sequences simulated so far
 
     @property
     def pool(self) -> RolloutPool:
         """The env copies rolling candidates out: the one passed in, else ``cfg.pool`` made lazily."""
-        if self._rollouts is None:
-            self._rollouts = RolloutPool(self.make_env, self.cfg.pool)
-        return self._rollouts
+        if self._pool is None:
+            self._pool = RolloutPool(self.make_env, self.cfg.pool)
+        return self._pool
 
     def scales(self) -> dict[str, float]:
         """The distance divisors: the env's success thresholds, overridden by ``cfg.scales``."""
@@ -190,14 +190,14 @@ class SimulatorCEM:
 
     def close(self) -> None:
         """Close the env copies this oracle made (a pool passed in stays open for its owner)."""
-        if self._owns_rollouts and self._rollouts is not None:
-            self._rollouts.close()
-            self._rollouts = None
+        if self._owns_pool and self._pool is not None:
+            self._pool.close()
+            self._pool = None
 
 
 def run_oracle_episode(make_env: Callable[[], GoalEnv], start_state, goal_state, budget_tokens: int,
                        frameskip: int, cfg: OracleConfig | None = None, return_costs: bool = False,
-                       rollouts: RolloutPool | None = None):
+                       rollout_pool: RolloutPool | None = None):
     """ORACLE MPC episode (simulator state): from ``start_state`` towards ``goal_state``, plan with
     :class:`SimulatorCEM`, execute the first token (``frameskip`` raw actions) on a real env from
     ``make_env``, replan from the new true state, for ``budget_tokens`` tokens.
@@ -205,7 +205,7 @@ def run_oracle_episode(make_env: Callable[[], GoalEnv], start_state, goal_state,
     Returns the final state ``(state_dim,)`` float64 (judge it with ``env.score(goal, final)``),
     and with ``return_costs`` also the planned cost of each plan, a list. With
     ``cfg.horizon_to_budget`` plans never look beyond the budget: the horizon shrinks to the
-    tokens left. ``rollouts``: a pool kept across episodes (worker processes start once); ``None``:
+    tokens left. ``rollout_pool``: a pool kept across episodes (worker processes start once); ``None``:
     the oracle makes its own ``cfg.pool``.
 
     Examples:
@@ -217,7 +217,7 @@ def run_oracle_episode(make_env: Callable[[], GoalEnv], start_state, goal_state,
         True
     """
     cfg = cfg if cfg is not None else OracleConfig()
-    oracle = SimulatorCEM(make_env, cfg, rollouts=rollouts)
+    oracle = SimulatorCEM(make_env, cfg, rollout_pool=rollout_pool)
     env = make_env()  # the "real" episode: continuous physics, no set_state after the start
     try:
         env.set_state(to_numpy(start_state))
