@@ -6,6 +6,6 @@ data: {n_episodes: 160, steps: 50}
 env: {frameskip: 5}
 model: {history: 1}   # the paper's H for the deformable envs (quick's default is 3)
 eval:
-  n_episodes: 10      # the paper's count for the chamfer envs (quick's default is 20)
+  n_episodes: 10      # the paper's count for the chamfer envs (quick's default is 50)
   budget: 100         # env steps = 20 tokens, as in granular_random_paper
   oracle: false       # CEM in the simulator (96 x 5 x 15 steps per plan) would take ~40 min here

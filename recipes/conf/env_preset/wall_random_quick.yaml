@@ -2,8 +2,8 @@
 # WallRandom on 2 CPU cores, on top of preset=quick (64 px frames, untrained 64 px ResNet-18 encoder, 2-block
 # predictor, 20 epochs, CEM horizon 3 x 96 samples x 5 iterations). Shrinks with respect to
 # wall_random_paper: 200 trajectories (paper: 10240; so ~200 of the 972 train layouts are seen) of
-# the paper's 50 steps; 20 evaluation episodes (paper: 50) on test layouts. Kept: H = 1 (paper)
+# the paper's 50 steps; 50 evaluation episodes (the paper's count) on test layouts. Kept: H = 1 (paper)
 # and the 50-step budget.
 data: {n_episodes: 200, steps: 50}
 model: {history: 1}
-eval: {n_episodes: 20, budget: 50}
+eval: {n_episodes: 50, budget: 50}

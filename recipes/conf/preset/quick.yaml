@@ -4,7 +4,7 @@
 # trajectories, a 2-block predictor, 20 epochs at the predictor lr of the authors' code (5e-4; the
 # paper says 5e-5), CEM horizon 3 (not 5: with MPC replanning it reached the goal more often at
 # equal cost, 0.15 vs 0.05), 96 samples x 5 iterations (bf16 where the CPU has it natively, else
-# fp32), 20 evaluation episodes, the simulator oracle on the first 10 of them.
+# fp32), 50 evaluation episodes (the paper's count), the simulator oracle on the first 10 of them.
 # The encoder is an UNTRAINED ResNet-18 (its pooled 512-d feature, 64 px input), not an untrained
 # DINOv2: timm's DINOv2 starts its LayerScale at 1e-5, so untrained it is a per-patch linear
 # projection plus LayerNorm, whose latent distance to a goal does not rank states (docs/evaluation.md
@@ -17,7 +17,7 @@ defaults:
   - override /encoder: resnet18
 preset:
   name: quick
-  note: "CPU smoke scale: UNTRAINED ResNet-18 encoder (pooled, 64 px), 200 x 60-step trajectories, 2-block predictor, 20 epochs, CEM horizon 3, 96x5, bf16 where native (else fp32), 20 episodes (simulator oracle on the first 10)"
+  note: "CPU smoke scale: UNTRAINED ResNet-18 encoder (pooled, 64 px), 200 x 60-step trajectories, 2-block predictor, 20 epochs, CEM horizon 3, 96x5, bf16 where native (else fp32), 50 episodes (simulator oracle on the first 10)"
 env:
   render_size: 64
 encoder:
@@ -29,4 +29,4 @@ data:
 model: {history: 3}   # the model's own sizes: model_preset/<model>_quick.yaml
 train: {epochs: 20, batch_size: 32, lr_predictor: 5.0e-4, checkpoint_every: 200}
 planner: {horizon: 3, num_candidates: 96, top_k: 10, optim_steps: 5}
-eval: {n_episodes: 20, oracle_episodes: 10, budget: 50, parallel: 10, video_episodes: 4, precision: auto}   # bf16 only where the CPU has it natively
+eval: {n_episodes: 50, oracle_episodes: 10, budget: 50, parallel: 10, video_episodes: 4, precision: auto}   # bf16 only where the CPU has it natively
