@@ -1,10 +1,18 @@
 import logging
+import os
 
-import pytest
-import torch
+# The suite runs in pytest-xdist worker processes (`-n auto` in pyproject's addopts: one per core).
+# Each worker, and every recipe subprocess a test starts (they inherit the environment), gets its
+# share of the cores, so that workers do not oversubscribe them; alone (`-n 0`), torch gets two.
+_WORKERS = int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1"))
+THREADS = 2 if _WORKERS == 1 else max(1, (os.cpu_count() or 1) // _WORKERS)
+os.environ["OMP_NUM_THREADS"] = str(THREADS)
+
+import pytest  # noqa: E402
+import torch  # noqa: E402
 
 logging.getLogger("torchrl").setLevel(logging.WARNING)
-torch.set_num_threads(2)
+torch.set_num_threads(THREADS)
 
 
 @pytest.fixture
