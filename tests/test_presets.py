@@ -41,3 +41,15 @@ def test_quick_preset_encodes_with_an_untrained_pooled_resnet18_and_a_chosen_enc
 def test_command_line_overrides_win_over_the_preset():
     cfg = _preset("quick", "planner.num_candidates=100", "encoder.weights=/tmp/w.pth")
     assert cfg.planner.num_candidates == 100 and cfg.encoder.weights == "/tmp/w.pth"
+
+
+def test_every_env_evaluates_the_papers_episode_count_at_quick_and_paper():
+    """50 episodes for the success-rate envs, 10 for the chamfer envs (the paper's counts), both presets;
+    the simulator oracle on the first 10 at quick."""
+    chamfer = {"granular", "granular_random", "rope"}
+    for env in ("pusht", "pushobj", "wall", "wall_random", "pointmaze", "reacher", *sorted(chamfer)):
+        for preset in ("quick", "paper"):
+            cfg = _preset(preset, f"env={env}")
+            assert cfg.eval.n_episodes == (10 if env in chamfer else 50), (env, preset, cfg.eval.n_episodes)
+        if env not in chamfer:
+            assert _preset("quick", f"env={env}").eval.oracle_episodes == 10, env
