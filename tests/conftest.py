@@ -1,7 +1,7 @@
 import logging
 import os
 
-# The suite runs in pytest-xdist worker processes (`-n auto` in pyproject's addopts: one per core).
+# The suite runs in pytest-xdist worker processes (`-n logical` in pyproject's addopts: one per core).
 # Each worker, and every recipe subprocess a test starts (they inherit the environment), gets its
 # share of the cores, so that workers do not oversubscribe them; alone (`-n 0`), torch gets two.
 _WORKERS = int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1"))
