@@ -14,6 +14,17 @@ import torch  # noqa: E402
 logging.getLogger("torchrl").setLevel(logging.WARNING)
 torch.set_num_threads(THREADS)
 
+#: module-scoped fixtures that run a whole recipe: every test using one goes to the same xdist worker
+#: (`--dist loadgroup`), so that each is built once, not once per worker that gets one of its tests
+SHARED_RUN_FIXTURES = ("ddp_runs", "trained")
+
+
+def pytest_collection_modifyitems(items):
+    for item in items:
+        for name in SHARED_RUN_FIXTURES:
+            if name in getattr(item, "fixturenames", ()):
+                item.add_marker(pytest.mark.xdist_group(f"{item.module.__name__}.{name}"))
+
 
 @pytest.fixture
 def tiny_wm_config():

@@ -21,8 +21,6 @@ DDP_TINY = [*TINY, "model.dropout=0", "train.batch_size=8", "train.max_steps_per
 #: process sums the batch, so parameters agree to float32 rounding (measured: 1.2e-7 after 8 steps;
 #: one epoch moves them by 2e-3)
 ATOL = 1e-5
-#: every test here reads the runs of one module-scoped fixture: keep them on one xdist worker
-pytestmark = pytest.mark.xdist_group("ddp_runs")
 
 
 def run(tmp: Path, out: str, *overrides: str, ranks: int = 1) -> subprocess.CompletedProcess:

@@ -41,10 +41,6 @@ def recipe():
     return load_recipe("dinowm_pusht")
 
 
-#: the tests that read the module's one finished run (`trained`) stay on one xdist worker
-TRAINED_RUN = pytest.mark.xdist_group("reliability_trained")
-
-
 @pytest.fixture(scope="module")
 def trained(tmp_path_factory, recipe):
     """A finished tiny run: ``<root>/data`` (dataset + latents) and ``<root>/run`` (all outputs)."""
@@ -238,7 +234,6 @@ def test_own_staging_leftovers_are_cleaned_foreign_look_alikes_are_not(tmp_path,
 
 
 # -- 3. a latent cache of another dataset -------------------------------------------------------
-@TRAINED_RUN
 def test_latent_cache_of_another_dataset_is_refused_then_rebuilt(trained, tmp_path, recipe):
     over = ("data.n_episodes=7",)  # dataset B: same encoder (same cache key path), other data
     assert recipe.run(tiny_config(tmp_path, *over, "stages=[generate]")) == {}
@@ -304,7 +299,6 @@ def test_a_held_lock_times_out_naming_the_holder(tmp_path):
 
 
 # -- 5. a dataset generated with other settings -------------------------------------------------
-@TRAINED_RUN
 def test_dataset_of_another_spec_is_refused_without_generate(trained, tmp_path, recipe):
     before = snapshot(trained / "data")
     for stages in ("[encode,train,evaluate]", "[train]"):
@@ -315,7 +309,6 @@ def test_dataset_of_another_spec_is_refused_without_generate(trained, tmp_path, 
     assert snapshot(trained / "data") == before
 
 
-@TRAINED_RUN
 def test_results_report_the_dataset_actually_used(trained, tmp_path, recipe):
     saved = json.loads((trained / "run" / "results.json").read_text())
     assert saved["sizes"]["dataset_episodes"] == TrajectoryDataset(trained / "data").n_episodes == 6
@@ -572,7 +565,6 @@ def test_progress_false_draws_no_bars_and_outputs_share_one_mode(tmp_path):
     assert modes == {name: wanted for name in modes}
 
 
-@TRAINED_RUN
 def test_in_process_outputs_share_one_mode(trained):
     out = trained / "run"
     umask = os.umask(0)
