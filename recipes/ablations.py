@@ -12,8 +12,9 @@ dataset (``data.dir``); ``data_scale`` rows each generate their own, with ``deco
 so that the table has SSIM and PSNR of decoded open-loop predictions. ``decoder_loss`` rows train
 the decoder in the predictor's steps (``decoder.joint=true``) with its loss on the predicted
 latents kept out of the predictor (detached) or flowing into it
-(``decoder.loss_into_predictor=true``), with SSIM and PSNR too. A row whose checkpoint exists is
-re-planned, not retrained. The simulator oracle does not depend on the row, so only the first
+(``decoder.loss_into_predictor=true``), with SSIM and PSNR too. A finished row is read back, one
+whose checkpoint has the same training settings is re-planned, not retrained
+(:mod:`dinowm_rl.evaluation.cells`). The simulator oracle does not depend on the row, so only the first
 row runs it. Every table gives each success rate with its episode count and Wilson 95 %
 interval, so a difference can be told from episode noise.
 """
@@ -32,9 +33,9 @@ from encoder_ablation import compose_config  # noqa: E402
 from dinowm_rl.config import validate_config  # noqa: E402
 from dinowm_rl.data.atomic import check_replaceable, mark_owned  # noqa: E402
 from dinowm_rl.errors import ConfigError, DinoWMError  # noqa: E402
+from dinowm_rl.evaluation.cells import run_cell  # noqa: E402
 from dinowm_rl.evaluation.tables import Column, write_tables  # noqa: E402
 from dinowm_rl.runtime import reexec_with_tuned_malloc  # noqa: E402
-from dinowm_rl.train.checkpoint import LAST  # noqa: E402
 
 log = logging.getLogger("ablations")
 KIND = "ablation"
@@ -89,12 +90,10 @@ def run(ablation: str, overrides: list[str] = (), histories: list[int] = (1, 2, 
     for i, (name, values, row_overrides) in enumerate(rows):
         row_out = out / name
         row = [*overrides, *row_overrides, f"out_dir={row_out}"]
-        if (row_out / "checkpoints" / LAST).exists():
-            row.append("stages=[evaluate]")  # trained by an earlier run of this ablation: re-plan only
         if i > 0:
             row.append("eval.oracle=false")  # the simulator oracle is the same for every row
         log.info("row %d/%d: %s -> %s", i + 1, len(rows), name, row_out)
-        r = run_recipe(compose_config(row))
+        r = run_cell(run_recipe, compose_config, row, row_out)
         ci = r.get("success_rate_ci95") or [None, None]
         image = ((r.get("imagination") or {}).get("image_metrics") or {})
         table.append({"row": name, **values, "success_rate": r["success_rate"], "ci95_low": ci[0], "ci95_high": ci[1],

@@ -8,7 +8,9 @@ Every (model, env) cell is a normal run of the main recipe (``recipes/dinowm.py`
 ``model=<name> env=<env>`` and nothing else changed: the same dataset per env (``data.dir``,
 generated once and shared by the models), planner, episodes (``eval.seed``) and budget; each
 model is sized by ``model_preset/<model>_<preset>.yaml``. Cells live in ``<out_dir>/<env>/<model>/``;
-a cell whose checkpoint exists is re-planned, not retrained. Below the models the table has the
+a finished cell (its ``cell.json`` records the same config and checkpoint) is read back, and one
+whose checkpoint has the same training settings is re-planned, not retrained, so a table that
+stopped resumes at its first unfinished cell (:mod:`dinowm_rl.evaluation.cells`). Below the models the table has the
 random-action row, the do-nothing row and the oracle row (CEM in the simulator, simulator state:
 an upper bound), measured once per env with the first model. Each figure is the success rate
 (chamfer distance for the particle and rope envs) with its episode count; wall times per cell.
@@ -32,10 +34,10 @@ from encoder_ablation import compose_config  # noqa: E402
 from dinowm_rl.config import validate_config  # noqa: E402
 from dinowm_rl.data.atomic import check_replaceable, mark_owned  # noqa: E402
 from dinowm_rl.errors import DinoWMError  # noqa: E402
+from dinowm_rl.evaluation.cells import run_cell  # noqa: E402
 from dinowm_rl.evaluation.tables import Column, write_tables  # noqa: E402
 from dinowm_rl.models.registry import MODELS  # noqa: E402
 from dinowm_rl.runtime import reexec_with_tuned_malloc  # noqa: E402
-from dinowm_rl.train.checkpoint import LAST  # noqa: E402
 
 log = logging.getLogger("baseline_comparison")
 KIND = "baseline_comparison"
@@ -76,13 +78,11 @@ def run(models: list[str], envs: list[str], overrides: list[str] = ()) -> list[d
     for i, (model, env) in enumerate(cells):
         row = cell_overrides(model, env)
         cell_out = out / env / model
-        if (cell_out / "checkpoints" / LAST).exists():
-            row.append("stages=[evaluate]")  # trained by an earlier run: re-plan only
         first = model == models[0]
         if not first:  # random, do-nothing and oracle rows do not depend on the model
             row += ["eval.oracle=false", "eval.random_baseline=false"]
         log.info("cell %d/%d: model=%s env=%s -> %s", i + 1, len(cells), model, env, cell_out)
-        results = run_recipe(compose_config(row))
+        results = run_cell(run_recipe, compose_config, row, cell_out)
         by_env[env][model] = results
     table = []
     for model in models:

@@ -12,7 +12,8 @@ other registered name keeps the default (DINOv2) file and sets ``encoder.name``.
 overrides apply to every row, after the preset (e.g. ``encoder.weights=random``).
 
 Each row is a normal run folder ``<out_dir>/<name>/`` (results.json, checkpoints/, planning.gif);
-a row whose checkpoint exists is re-planned, not retrained. The oracle (CEM in the simulator)
+a finished row is read back, one whose checkpoint has the same training settings is re-planned,
+not retrained (:mod:`dinowm_rl.evaluation.cells`). The oracle (CEM in the simulator)
 does not depend on the encoder, so only the first row runs it. Writes ``encoder_ablation.md``,
 ``.csv``, ``.json`` and the bar chart ``encoder_ablation.png`` in ``out_dir`` (default
 ``runs/encoders-${env.name}-${preset.name}-seed${seed}``): success rate per encoder beside random
@@ -33,10 +34,10 @@ from dinowm_rl.config import validate_config  # noqa: E402
 from dinowm_rl.data.atomic import check_replaceable, mark_owned  # noqa: E402
 from dinowm_rl.encoders import encoder_factory  # noqa: E402
 from dinowm_rl.errors import DinoWMError  # noqa: E402
+from dinowm_rl.evaluation.cells import run_cell  # noqa: E402
 from dinowm_rl.evaluation.tables import Column, write_bar_chart, write_tables  # noqa: E402
 from dinowm_rl.runtime import reexec_with_tuned_malloc  # noqa: E402
 from dinowm_rl.train import load_checkpoint  # noqa: E402
-from dinowm_rl.train.checkpoint import LAST  # noqa: E402
 
 log = logging.getLogger("encoder_ablation")
 KIND = "encoder_ablation"
@@ -85,12 +86,10 @@ def run(overrides: list[str] = (), encoders: list[str] = tuple(PAPER_ROWS)) -> l
     for i, name in enumerate(encoders):
         row_out = out / folder_name(name)
         row = [*overrides, *encoder_overrides(name), f"out_dir={row_out}"]
-        if (row_out / "checkpoints" / LAST).exists():
-            row.append("stages=[evaluate]")  # trained by an earlier ablation run: re-plan only
         if i > 0:
             row.append("eval.oracle=false")  # the simulator oracle is the same for every encoder
         log.info("row %d/%d: encoder %s -> %s", i + 1, len(encoders), name, row_out)
-        results = run_recipe(compose_config(row))
+        results = run_cell(run_recipe, compose_config, row, row_out)
         trained_on = load_checkpoint(Path(results["checkpoint"]), mmap=True).get("encoder", {})
         label, paper = PAPER_ROWS.get(name, (None, None))
         table.append({

@@ -33,6 +33,47 @@ def test_training_steps_reduce_the_consistency_loss():
     assert model.loss(pixels, proprio, action)["loss"].item() < 0.5 * first
 
 
+def test_anti_collapse_terms_keep_the_encoder_from_collapsing_to_a_constant():
+    """Reward-free consistency alone is minimised by a constant encoder: on a fixed batch its
+    latents' spread falls towards 0; VICReg's variance and covariance terms keep it up."""
+    g = torch.Generator().manual_seed(1)
+    pixels = torch.randint(0, 256, (16, 3, 28, 28, 3), dtype=torch.uint8, generator=g)
+    proprio, action = torch.randn(16, 3, 2, generator=g), torch.randn(16, 2, 4, generator=g)
+
+    def spread_after_training(variance_weight, covariance_weight):
+        torch.manual_seed(0)
+        model = TdMpc2WorldModel(frame_size=28, proprio_dim=2, action_dim=4, latent_dim=16, simnorm_dim=4,
+                                 channels=4, mlp_dim=32, variance_weight=variance_weight,
+                                 variance_target=0.1, covariance_weight=covariance_weight)
+        opt = torch.optim.Adam(model.parameters(), lr=3e-3)
+        start = model.loss(pixels, proprio, action)["latent_spread"].item()
+        for _ in range(60):
+            loss = model.loss(pixels, proprio, action)["loss"]
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+        return start, model.loss(pixels, proprio, action)
+
+    start, plain = spread_after_training(0.0, 0.0)
+    assert plain["latent_spread"] < 0.2 * start  # the collapse the terms are there for
+    _, kept = spread_after_training(1.0, 1.0)
+    assert kept["latent_spread"] > start and kept["latent_spread"] > 0.08
+    assert kept["variance_loss"] < 0.2 * plain["variance_loss"]
+
+
+def test_the_covariance_term_ignores_pairs_within_one_simplex():
+    model = TdMpc2WorldModel(frame_size=28, proprio_dim=2, action_dim=4, latent_dim=8, simnorm_dim=4, channels=4,
+                             mlp_dim=8)
+    g = torch.Generator().manual_seed(0)
+    one_hot = torch.eye(4)[torch.randint(0, 4, (64,), generator=g)]  # simplex 1 varies, simplex 2 is fixed
+    z = torch.cat([one_hot, torch.full((64, 4), 0.25)], -1)
+    variance, covariance = model.anti_collapse_terms(z)
+    assert covariance.item() == pytest.approx(0.0, abs=1e-9)  # only within-simplex covariance exists
+    assert variance.item() == pytest.approx(0.5 * 0.1, abs=1e-3)  # the 4 constant dims miss the 0.1 target
+    z_copy = torch.cat([one_hot, one_hot], -1)  # the second simplex duplicates the first: redundant
+    assert model.anti_collapse_terms(z_copy)[1].item() > 0.01
+
+
 def test_model_env_passes_check_env_specs():
     check_env_specs(TdMpc2Env(tiny_model(), observer=None, low=-torch.ones(4), high=torch.ones(4)))
 
@@ -86,18 +127,27 @@ def test_model_batches_are_pixels(tmp_path):
     assert entry.loss(model, batch)["loss"].ndim == 0
 
 
-def test_baseline_comparison_writes_models_by_envs_with_the_reference_rows(tmp_path):
+def test_baseline_comparison_writes_models_by_envs_with_the_reference_rows(tmp_path, monkeypatch):
     from helpers import TINY
 
-    rows = load_recipe("baseline_comparison").run(
-        ["dinowm", "tdmpc2"], ["point"], [*TINY, "eval.video_episodes=0", f"out_dir={tmp_path}/cmp",
-                                          f"data.dir={tmp_path}/data"])
+    recipe = load_recipe("baseline_comparison")
+    overrides = [*TINY, "eval.video_episodes=0", f"out_dir={tmp_path}/cmp", f"data.dir={tmp_path}/data"]
+    rows = recipe.run(["dinowm", "tdmpc2"], ["point"], overrides)
     assert [r["row"] for r in rows] == ["dinowm", "tdmpc2", "random actions", "do nothing", "oracle (simulator state)"]
     assert all(0 <= r["point"] <= 1 for r in rows)
     table = (tmp_path / "cmp" / "baseline_comparison.md").read_text()
     assert "point (2 eps)" in table and "| tdmpc2 |" in table
     assert (tmp_path / "cmp" / "point" / "tdmpc2" / "results.json").is_file()
     assert (tmp_path / "data-point").is_dir()  # one dataset per env, shared by the models
+
+    # Run again (a table stopped and restarted): finished cells are read back, not re-run; a
+    # changed evaluation setting re-plans from the checkpoints without retraining.
+    stages = []
+    real_run = recipe.run_recipe
+    monkeypatch.setattr(recipe, "run_recipe", lambda cfg: stages.append(list(cfg.stages)) or real_run(cfg))
+    assert recipe.run(["dinowm", "tdmpc2"], ["point"], overrides) == rows and stages == []
+    assert recipe.run(["dinowm", "tdmpc2"], ["point"], [*overrides, "planner.optim_steps=3"])
+    assert stages == [["evaluate"], ["evaluate"]]
 
 
 def test_baseline_comparison_refuses_an_unknown_model_naming_the_registered_ones(tmp_path):

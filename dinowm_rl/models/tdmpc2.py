@@ -4,11 +4,13 @@ Its own convolutional encoder (TD-MPC2's pixel encoder, plus the normalised prop
 observation to one latent vector, kept on simplices by SimNorm
 (``torchrl.modules.models.tdmpc2.SimplicialNormalization``); latent dynamics
 ``z' = SimNorm(MLP([z, a]))``. Trained reward-free on the same offline windows by TD-MPC2's
-latent consistency alone: from the encoded first frame, the dynamics roll the window's
+latent consistency: from the encoded first frame, the dynamics roll the window's
 ``H`` action tokens out and each predicted latent is pulled towards the (stop-gradient) encoding
 of the true frame, weighted ``rho ** t``. There is no reward, value or policy head (the paper
-plans to goal images without reward), so nothing but SimNorm and the stop-gradient counters
-the collapse of the encoder towards a constant; the planning cost is the latent distance
+plans to goal images without reward). In TD-MPC2 those heads anchor the encoder; without them
+consistency alone is minimised by a constant encoder (on PushT quick it collapsed in one epoch), so
+the loss adds VICReg's variance hinge (and optionally its covariance term) on the encoder's
+latents (:meth:`TdMpc2WorldModel.anti_collapse_terms`). The planning cost is the latent distance
 between the predicted final state and the encoded goal.
 
 TorchRL's ``TdMpc2Loss`` is built around reward, Q-ensemble and policy terms; of TD-MPC2 only
@@ -26,7 +28,7 @@ from torch import nn
 from torchrl.data import Composite, Unbounded
 from torchrl.modules.models.tdmpc2 import SimplicialNormalization
 
-from dinowm_rl.config import POSITIVE, Checked, check_that
+from dinowm_rl.config import NON_NEGATIVE, POSITIVE, Checked, check_that
 from dinowm_rl.errors import ConfigError
 from dinowm_rl.models.latent_goal_env import LatentGoalEntry, LatentGoalEnv
 from dinowm_rl.models.registry import ModelDims
@@ -42,6 +44,9 @@ class TdMpc2Options(Checked):
     channels: int = field(default=32, metadata=POSITIVE)  # conv encoder width
     mlp_dim: int = field(default=512, metadata=POSITIVE)  # hidden width of the dynamics and encoder head
     rho: float = field(default=0.5, metadata=check_that(lambda v: 0 < v <= 1, "in (0, 1]"))  # step weight decay
+    variance_weight: float = field(default=1.0, metadata=NON_NEGATIVE)  # anti-collapse: VICReg variance hinge
+    variance_target: float = field(default=0.1, metadata=POSITIVE)  # per-dim latent std the hinge asks for
+    covariance_weight: float = field(default=0.0, metadata=NON_NEGATIVE)  # anti-collapse: VICReg covariance
 
     def check(self) -> None:
         if self.latent_dim % self.simnorm_dim:
@@ -72,10 +77,13 @@ class TdMpc2WorldModel(nn.Module):
     """
 
     def __init__(self, frame_size: int, proprio_dim: int, action_dim: int, latent_dim: int = 512,
-                 simnorm_dim: int = 8, channels: int = 32, mlp_dim: int = 512, rho: float = 0.5):
+                 simnorm_dim: int = 8, channels: int = 32, mlp_dim: int = 512, rho: float = 0.5,
+                 variance_weight: float = 1.0, variance_target: float = 0.1, covariance_weight: float = 0.0):
         super().__init__()
         self.dims = dict(frame_size=frame_size, proprio_dim=proprio_dim, action_dim=action_dim, latent_dim=latent_dim,
-                         simnorm_dim=simnorm_dim, channels=channels, mlp_dim=mlp_dim, rho=rho)
+                         simnorm_dim=simnorm_dim, channels=channels, mlp_dim=mlp_dim, rho=rho,
+                         variance_weight=variance_weight, variance_target=variance_target,
+                         covariance_weight=covariance_weight)
         c = channels
         self.conv = nn.Sequential(  # TD-MPC2's pixel encoder, padded so that small frames (from 8 px) fit
             nn.Conv2d(3, c, 7, stride=2, padding=3), nn.ReLU(), nn.Conv2d(c, c, 5, stride=2, padding=2), nn.ReLU(),
@@ -86,6 +94,11 @@ class TdMpc2WorldModel(nn.Module):
         self.dynamics = _mlp([latent_dim + action_dim, mlp_dim, mlp_dim, latent_dim],
                              SimplicialNormalization(simnorm_dim))
         self.rho = rho
+        self.variance_weight, self.variance_target = variance_weight, variance_target
+        self.covariance_weight = covariance_weight
+        group = torch.arange(latent_dim) // simnorm_dim  # covariance is penalised between simplices only:
+        self.register_buffer("_other_simplex", group[:, None] != group[None, :], persistent=False)  # within one,
+        # the features sum to 1, so they covary negatively by construction
 
     def encode(self, pixels: torch.Tensor, proprio: torch.Tensor) -> torch.Tensor:
         """``pixels`` ``(..., S, S, 3)`` uint8 and normalised ``proprio`` ``(..., p)`` -> ``(..., L)``."""
@@ -108,10 +121,31 @@ class TdMpc2WorldModel(nn.Module):
             z = self.next(z, action[:, t])
             total = total + self.rho**t * F.mse_loss(z, targets[:, t])
             weight += self.rho**t
-        loss = total / weight
+        consistency = total / weight
+        variance, covariance = self.anti_collapse_terms(z_all.flatten(0, 1))
+        loss = consistency + self.variance_weight * variance + self.covariance_weight * covariance
         # the spread of the encoder's latents over the batch: near 0 means it collapsed to a constant
         spread = z_all.flatten(0, 1).std(0).mean().detach()
-        return {"loss": loss, "consistency_loss": loss.detach(), "latent_spread": spread}
+        return {"loss": loss, "consistency_loss": consistency.detach(), "variance_loss": variance.detach(),
+                "covariance_loss": covariance.detach(), "latent_spread": spread}
+
+    def anti_collapse_terms(self, z: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """VICReg's variance and covariance terms (Bardes et al. 2022) on encoder latents ``(N, L)``.
+
+        Variance: the mean hinge ``relu(variance_target - std)`` over latent dims (std over the
+        ``N`` frames), zero once every dim varies enough. Covariance: the sum of squared
+        covariances between dims of different simplices, divided by ``L``, which spreads the
+        information over the dims. Consistency alone is minimised by a constant encoder; these
+        terms make that constant cost ``variance_target`` per dim.
+        """
+        if z.shape[0] < 2:
+            zero = z.new_zeros(())
+            return zero, zero
+        centred = z - z.mean(0)
+        variance = F.relu(self.variance_target - centred.pow(2).mean(0).add(1e-6).sqrt()).mean()
+        cov = centred.T @ centred / (z.shape[0] - 1)
+        covariance = cov.pow(2).masked_select(self._other_simplex).sum() / z.shape[1]
+        return variance, covariance
 
 
 class TdMpc2Env(LatentGoalEnv):
@@ -183,7 +217,8 @@ class TdMpc2Entry(LatentGoalEntry):
     def build(self, options: TdMpc2Options, dims: ModelDims, history: int) -> TdMpc2WorldModel:
         side = dims.frame_shape[0]
         return TdMpc2WorldModel(side, dims.proprio_dim, dims.action_dim, options.latent_dim, options.simnorm_dim,
-                                options.channels, options.mlp_dim, options.rho)
+                                options.channels, options.mlp_dim, options.rho, options.variance_weight,
+                                options.variance_target, options.covariance_weight)
 
     def loss(self, model: TdMpc2WorldModel, batch: TensorDictBase) -> dict[str, torch.Tensor]:
         return model.loss(batch["frames"], batch["proprio"], batch["action"])
