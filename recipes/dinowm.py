@@ -203,7 +203,9 @@ def evaluate(settings: RunConfig, encoder, device, out: Path, dataset=None, worl
                   # the data actually used (read from the dataset or checkpoint, not the config)
                   "dataset_episodes": data_spec.get("n_episodes"), "dataset_steps": data_spec.get("steps"),
                   "dataset_episodes_moving_object": dataset.meta.get("episodes_moving_object") if dataset else None,
-                  "eval_budget_env_steps": ev.budget, "goal_offset": settings.env.goal_offset},
+                  "eval_budget_env_steps": ev.budget, "goal_offset": settings.env.goal_offset,
+                  # epochs the checkpoint was trained for (model presets may give a baseline fewer)
+                  "trained_epochs": len(payload.get("epoch_log") or [])},
         "final_val_loss": payload["epoch_log"][-1]["val_loss"] if payload.get("epoch_log") else None,
         "imagination": imagination,  # decoder=transposed_conv: open-loop errors and image metrics
     }

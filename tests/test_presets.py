@@ -43,6 +43,17 @@ def test_command_line_overrides_win_over_the_preset():
     assert cfg.planner.num_candidates == 100 and cfg.encoder.weights == "/tmp/w.pth"
 
 
+def test_slow_to_train_baselines_get_fewer_quick_epochs_and_paper_trains_every_model_alike():
+    """At quick, DreamerV3 and IRIS train for about DINO-WM's wall time (model_preset/*_quick.yaml),
+    on every env (no env preset resets it); at paper every model trains the paper's epochs."""
+    for env in ("pusht", "wall", "pointmaze"):
+        quick = {m: _preset("quick", f"model={m}", f"env={env}").train.epochs
+                 for m in ("dinowm", "tdmpc2", "dreamerv3", "iris")}
+        assert quick == {"dinowm": 20, "tdmpc2": 20, "dreamerv3": 4, "iris": 2}, (env, quick)
+        assert len({_preset("paper", f"model={m}", f"env={env}").train.epochs
+                    for m in ("dinowm", "tdmpc2", "dreamerv3", "iris")}) == 1, env
+
+
 def test_every_env_evaluates_the_papers_episode_count_at_quick_and_paper():
     """50 episodes for the success-rate envs, 10 for the chamfer envs (the paper's counts), both presets;
     the simulator oracle on the first 10 at quick."""

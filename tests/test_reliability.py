@@ -312,6 +312,7 @@ def test_dataset_of_another_spec_is_refused_without_generate(trained, tmp_path, 
 def test_results_report_the_dataset_actually_used(trained, tmp_path, recipe):
     saved = json.loads((trained / "run" / "results.json").read_text())
     assert saved["sizes"]["dataset_episodes"] == TrajectoryDataset(trained / "data").n_episodes == 6
+    assert saved["sizes"]["trained_epochs"] == 1  # from the checkpoint's training log (train.epochs=1)
     # planning on random goals reads no dataset: the sizes come from the checkpoint, not the config
     results = recipe.run(tiny_config(tmp_path, "stages=[evaluate]", "data.n_episodes=9", "env.goal_source=random",
                                      f"eval.checkpoint={trained}/run/checkpoints/last.pt",
