@@ -13,7 +13,8 @@ whose checkpoint has the same training settings is re-planned, not retrained, so
 stopped resumes at its first unfinished cell (:mod:`dinowm_rl.evaluation.cells`). Below the models the table has the
 random-action row, the do-nothing row and the oracle row (CEM in the simulator, simulator state:
 an upper bound), measured once per env with the first model. Each figure is the success rate
-(chamfer distance for the particle and rope envs) with its episode count; wall times per cell.
+(chamfer distance for the particle and rope envs) with its episode count; wall times per cell, and
+the epochs each model trained (read from its checkpoints: quick gives DreamerV3 and IRIS fewer).
 Writes ``baseline_comparison.md``, ``.csv`` and ``.json`` in ``out_dir`` (default
 ``runs/baselines-${preset.name}-seed${seed}``).
 
@@ -38,6 +39,7 @@ from dinowm_rl.evaluation.cells import run_cell  # noqa: E402
 from dinowm_rl.evaluation.tables import Column, write_tables  # noqa: E402
 from dinowm_rl.models.registry import MODELS  # noqa: E402
 from dinowm_rl.runtime import reexec_with_tuned_malloc  # noqa: E402
+from dinowm_rl.train import load_checkpoint  # noqa: E402
 
 log = logging.getLogger("baseline_comparison")
 KIND = "baseline_comparison"
@@ -49,6 +51,11 @@ DINOWM_ONLY = ("model.depth=", "model.heads=", "model.dim_head=", "model.mlp_dim
 def headline(results: dict) -> float:
     """The env's figure: success rate, or the mean chamfer distance for the chamfer envs."""
     return results["chamfer_distance"] if results["metric"] == "chamfer" else results["success_rate"]
+
+
+def trained_epochs(results: dict) -> int:
+    """Epochs in the training log of the checkpoint a cell planned with."""
+    return len(load_checkpoint(Path(results["checkpoint"]), mmap=True).get("epoch_log") or [])
 
 
 def run(models: list[str], envs: list[str], overrides: list[str] = ()) -> list[dict]:
@@ -85,8 +92,10 @@ def run(models: list[str], envs: list[str], overrides: list[str] = ()) -> list[d
         results = run_cell(run_recipe, compose_config, row, cell_out)
         by_env[env][model] = results
     table = []
-    for model in models:
-        table.append({"row": model, **{env: headline(by_env[env][model]) for env in envs},
+    for model in models:  # epochs from the checkpoints: model presets may train a baseline for fewer
+        epochs = {trained_epochs(by_env[env][model]) for env in envs}
+        table.append({"row": model, "epochs": "/".join(str(e) for e in sorted(epochs)),
+                      **{env: headline(by_env[env][model]) for env in envs},
                       **{f"{env}_wall_s": by_env[env][model]["wall_time_s"] for env in envs}})
     first = models[0]
     for label, key in (("random actions", "random_"), ("do nothing", "do_nothing_"),
@@ -98,7 +107,8 @@ def run(models: list[str], envs: list[str], overrides: list[str] = ()) -> list[d
             cells_of[env] = r[f"{key}{metric}"]
         table.append({"row": label, **cells_of})
     n = {env: by_env[env][first]["n_episodes"] for env in envs}
-    columns = [Column("", "row"), *(Column(f"{env} ({n[env]} eps)", env, "{:.2f}") for env in envs),
+    columns = [Column("", "row"), Column("epochs", "epochs"),
+               *(Column(f"{env} ({n[env]} eps)", env, "{:.2f}") for env in envs),
                *(Column(f"{env} wall s", f"{env}_wall_s", "{:.0f}") for env in envs)]
     ev = settings.eval
     head = (f"World models on the same data, planner ({settings.planner['name']}) and episodes (eval.seed={ev.seed}), "

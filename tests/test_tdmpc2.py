@@ -136,7 +136,7 @@ def test_baseline_comparison_writes_models_by_envs_with_the_reference_rows(tmp_p
     assert [r["row"] for r in rows] == ["dinowm", "tdmpc2", "random actions", "do nothing", "oracle (simulator state)"]
     assert all(0 <= r["point"] <= 1 for r in rows)
     table = (tmp_path / "cmp" / "baseline_comparison.md").read_text()
-    assert "point (2 eps)" in table and "| tdmpc2 |" in table
+    assert "point (2 eps)" in table and "| tdmpc2 | 1 |" in table  # the epochs its checkpoint trained
     assert (tmp_path / "cmp" / "point" / "tdmpc2" / "results.json").is_file()
     assert (tmp_path / "data-point").is_dir()  # one dataset per env, shared by the models
 
