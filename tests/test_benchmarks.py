@@ -148,3 +148,12 @@ def test_oracle_speed_prints_json_and_the_same_states_in_every_mode(capsys):
     assert [(r["mode"], r["workers"]) for r in out["runs"]] == [("processes", 1), ("processes", 2), ("threads", 2)]
     assert out["same_states"] and all(r["tokens_per_s"] > 0 for r in out["runs"])
 
+
+
+def test_iris_generate_speed_prints_json(capsys):
+    out = load("iris_generate_speed").main(["--episodes", "2", "--candidates", "3", "--history", "2", "--grid", "2",
+                                            "--codes", "16", "--dim", "8", "--depth", "1", "--heads", "2",
+                                            "--repeats", "1"])
+    assert last_json(capsys) == json.loads(json.dumps(out))
+    assert set(out["seconds_per_step"]) == {"shared_history", "distinct_histories", "no_cache"}
+    assert out["rows"] == 6 and all(s > 0 for s in out["seconds_per_step"].values())

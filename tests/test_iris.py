@@ -49,6 +49,24 @@ def test_cached_generation_gives_the_tokens_of_full_recomputation():
     assert torch.equal(model.generate(tokens, actions), model.generate(tokens, actions, use_cache=False))
 
 
+def test_rows_sharing_a_history_share_one_pass_and_get_the_tokens_of_full_recomputation():
+    """A planner's candidates from one state differ only in their last action: their history is
+    computed once (the head still runs once per token), with the tokens of separate recomputation."""
+    model = tiny_model(seed=3).eval()
+    g = torch.Generator().manual_seed(0)
+    tokens = torch.randint(0, 16, (2, 2, 4), generator=g).repeat_interleave(6, 0)  # 2 states x 6 candidates
+    actions = torch.randn(2, 2, 2, generator=g).repeat_interleave(6, 0)
+    actions[:, -1] = 3 * torch.randn(12, 2, generator=g)  # each candidate's own first action
+    passes = []
+    handle = model.blocks[0].register_forward_hook(lambda module, args, out: passes.append(args[0].shape[:2]))
+    shared = model.generate(tokens, actions)
+    handle.remove()
+    assert passes[0] == (2, 2 * 5 - 1)  # one pass per distinct history, all but the last action
+    assert passes[1] == (12, 1)  # then each row's own action
+    assert torch.equal(shared, model.generate(tokens, actions, use_cache=False))
+    assert len({tuple(row) for row in shared.tolist()}) > 2  # the candidates' actions do change the frame
+
+
 def test_the_token_mask_is_causal():
     """Changing a later sequence element never changes an earlier position's logits."""
     model = tiny_model().eval()

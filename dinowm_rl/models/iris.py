@@ -62,20 +62,45 @@ class _Block(nn.Module):
         self.qkv, self.proj = nn.Linear(dim, 3 * dim), nn.Linear(dim, dim)
         self.mlp = nn.Sequential(nn.Linear(dim, 4 * dim), nn.GELU(), nn.Linear(4 * dim, dim))
 
-    def forward(self, x: torch.Tensor, cache: list | None = None) -> torch.Tensor:
-        """``x`` ``(B, n, dim)``. ``cache``: ``[]`` or ``[keys, values]`` of the positions before
-        ``x``, replaced by those including ``x``; with earlier positions cached, ``x`` is one position."""
+    def forward(self, x: torch.Tensor, cache: KVCache | None = None) -> torch.Tensor:
+        """``x`` ``(B, n, dim)``; with ``cache``, the keys and values of ``x`` are appended to it and
+        ``x`` attends to every cached position (a fresh cache: causally within ``x``)."""
         b, n, d = x.shape
         q, k, v = (t.view(b, n, self.heads, -1).transpose(1, 2) for t in self.qkv(self.norm1(x)).chunk(3, -1))
-        past = cache is not None and len(cache) > 0
-        if past:
-            k, v = torch.cat([cache[0], k], 2), torch.cat([cache[1], v], 2)
+        past = cache is not None and cache.length > 0
         if cache is not None:
-            cache[:] = [k, v]
+            k, v = cache.append(k, v)
         # one new position attends to everything before it; a fresh sequence is causal
         out = F.scaled_dot_product_attention(q, k, v, is_causal=not past)
         x = x + self.proj(out.transpose(1, 2).reshape(b, n, d))
         return x + self.mlp(self.norm2(x))
+
+
+class KVCache:
+    """One block's keys and values ``(B, heads, capacity, d)``, preallocated for the whole
+    generation so that appending a position writes in place (no copy of the earlier ones)."""
+
+    def __init__(self, capacity: int):
+        self.capacity, self.length, self.k, self.v = capacity, 0, None, None
+
+    def append(self, k: torch.Tensor, v: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Store ``k``, ``v`` ``(B, heads, n, d)`` after the cached positions; returns all of them."""
+        n = k.shape[2]
+        if self.k is None:
+            shape = (k.shape[0], k.shape[1], self.capacity, k.shape[3])
+            self.k, self.v = k.new_empty(shape), v.new_empty(shape)
+        if self.length + n > self.capacity:
+            raise ValueError(f"KVCache holds {self.capacity} positions; {self.length} + {n} do not fit")
+        self.k[:, :, self.length : self.length + n] = k
+        self.v[:, :, self.length : self.length + n] = v
+        self.length += n
+        return self.k[:, :, : self.length], self.v[:, :, : self.length]
+
+    def select(self, index: torch.Tensor) -> "KVCache":
+        """The cache of rows ``index`` (a gather: rows may repeat)."""
+        out = KVCache(self.capacity)
+        out.length, out.k, out.v = self.length, self.k[index], self.v[index]
+        return out
 
 
 class IrisWorldModel(nn.Module):
@@ -139,31 +164,49 @@ class IrisWorldModel(nn.Module):
         act = self.action_embedding(actions.to(frame.dtype)).unsqueeze(2)  # (B, T, 1, dim)
         return torch.cat([frame, act], 2).reshape(b, t * (self.k + 1), -1)
 
-    def _logits(self, sequence: torch.Tensor, caches: list | None = None, start: int = 0) -> torch.Tensor:
+    def _logits(self, sequence: torch.Tensor, caches: list[KVCache] | None = None, start: int = 0,
+                last_only: bool = False) -> torch.Tensor:
         """Logits at every position of ``sequence`` ``(B, n, dim)`` (token-level causal), which
-        begins at position ``start``; with ``caches`` (one list per block, filled in place) earlier
-        positions' keys and values are reused and extended."""
+        begins at position ``start`` (``last_only``: at its last position, ``(B, 1, codes)``); with
+        ``caches`` (one per block, extended in place) earlier positions' keys and values are reused."""
+        x = self._blocks(sequence, caches, start)
+        return self.head(self.norm(x[:, -1:] if last_only else x))
+
+    def _blocks(self, sequence: torch.Tensor, caches: list[KVCache] | None = None, start: int = 0) -> torch.Tensor:
         x = sequence + self.positions[:, start : start + sequence.shape[1]]
         for i, block in enumerate(self.blocks):
             x = block(x, caches[i] if caches is not None else None)
-        return self.head(self.norm(x))
+        return x
 
     @torch.no_grad()
     def generate(self, tokens: torch.Tensor, actions: torch.Tensor, use_cache: bool = True) -> torch.Tensor:
         """The next frame's tokens ``(B, K)`` after history ``tokens`` ``(B, T, K)`` with actions
         ``(B, T, A)`` (the last one leads to the new frame), greedily, one token at a time. With
         ``use_cache`` (default) each new token costs one position's pass over cached keys and
-        values, as IRIS does; without, the whole sequence is recomputed for every token (same tokens)."""
+        values, as IRIS does, and rows whose history (all but the last action) is the same, as
+        a planner's candidates from one state are, share one pass over it; without, the whole
+        sequence is recomputed for every token (same tokens)."""
         sequence = self._sequence(tokens, actions)
         out = []
         if not use_cache:
             for _ in range(self.k):
-                nxt = self._logits(sequence)[:, -1].argmax(-1)
+                nxt = self._logits(sequence, last_only=True)[:, -1].argmax(-1)
                 out.append(nxt)
                 sequence = torch.cat([sequence, self.token_embedding(nxt)[:, None]], 1)
             return torch.stack(out, 1)
-        caches = [[] for _ in self.blocks]
-        logits = self._logits(sequence, caches)
+        capacity = sequence.shape[1] + self.k - 1
+        history = torch.cat([tokens.flatten(1).to(actions), actions[:, :-1].flatten(1)], 1)
+        unique, row_of = torch.unique(history, dim=0, return_inverse=True)
+        if len(unique) < len(history):  # the shared history once per distinct row, then each row's action
+            first = torch.zeros(len(unique), dtype=torch.long, device=row_of.device)
+            first.scatter_(0, row_of, torch.arange(len(row_of), device=row_of.device))
+            shared = [KVCache(capacity) for _ in self.blocks]
+            self._blocks(sequence[first, :-1], shared)
+            caches = [cache.select(row_of) for cache in shared]
+            logits = self._logits(sequence[:, -1:], caches, start=sequence.shape[1] - 1)
+        else:
+            caches = [KVCache(capacity) for _ in self.blocks]
+            logits = self._logits(sequence, caches, last_only=True)
         position = sequence.shape[1]
         for i in range(self.k):
             nxt = logits[:, -1].argmax(-1)  # (B,)
