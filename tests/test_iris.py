@@ -9,10 +9,10 @@ from dinowm_rl.models.iris import IrisEnv, IrisWorldModel
 from helpers import DINOWM_SIZES, load_recipe, tiny_config
 
 
-def tiny_model(seed=0, history=2):
+def tiny_model(seed=0, history=2, depth=1):
     torch.manual_seed(seed)
     return IrisWorldModel(frame_size=16, action_dim=2, history=history, grid=2, codes=16, code_dim=8, channels=8,
-                          dim=16, depth=1, heads=2)
+                          dim=16, depth=depth, heads=2)
 
 
 def test_training_steps_reduce_every_loss():
@@ -61,10 +61,31 @@ def test_rows_sharing_a_history_share_one_pass_and_get_the_tokens_of_full_recomp
     handle = model.blocks[0].register_forward_hook(lambda module, args, out: passes.append(args[0].shape[:2]))
     shared = model.generate(tokens, actions)
     handle.remove()
-    assert passes[0] == (2, 2 * 5 - 1)  # one pass per distinct history, all but the last action
-    assert passes[1] == (12, 1)  # then each row's own action
+    # per distinct prefix: [frame 0, action 0], frame 1; then each row's own action
+    assert passes[:3] == [(2, 5), (2, 4), (12, 1)]
     assert torch.equal(shared, model.generate(tokens, actions, use_cache=False))
     assert len({tuple(row) for row in shared.tolist()}) > 2  # the candidates' actions do change the frame
+
+
+def test_rows_sharing_only_their_oldest_frame_get_the_tokens_of_full_recomputation():
+    """At later rollout steps the candidates share the oldest (observed) frames only: that part is
+    computed once, the rest per row, with a causal mask across the cached and new positions."""
+    model = tiny_model(seed=4, depth=2).eval()  # with 2 blocks a wrong mask would change the output
+    g = torch.Generator().manual_seed(2)
+    tokens = torch.randint(0, 16, (2, 2, 4), generator=g).repeat_interleave(5, 0)
+    tokens[:, 1] = torch.randint(0, 16, (10, 4), generator=g)  # each row's own newest (imagined) frame
+    actions = torch.randn(2, 2, 2, generator=g).repeat_interleave(5, 0)
+    actions[:, -1] = torch.randn(10, 2, generator=g)
+    passes = []
+    handle = model.blocks[0].register_forward_hook(lambda module, args, out: passes.append(args[0].shape[:2]))
+    shared = model.generate(tokens, actions)
+    handle.remove()
+    assert passes[:2] == [(2, 5), (10, 4)]
+    assert torch.equal(shared, model.generate(tokens, actions, use_cache=False))
+    with torch.no_grad():  # the last position's features, not only their argmax, are those of one full pass
+        sequence = model._sequence(tokens, actions)
+        _, last = model._shared_prefix_pass(tokens, actions, sequence)
+        assert torch.allclose(last, model._blocks(sequence)[:, -1:], atol=1e-5)
 
 
 def test_the_token_mask_is_causal():

@@ -67,11 +67,14 @@ class _Block(nn.Module):
         ``x`` attends to every cached position (a fresh cache: causally within ``x``)."""
         b, n, d = x.shape
         q, k, v = (t.view(b, n, self.heads, -1).transpose(1, 2) for t in self.qkv(self.norm1(x)).chunk(3, -1))
-        past = cache is not None and cache.length > 0
+        past = cache.length if cache is not None else 0
         if cache is not None:
             k, v = cache.append(k, v)
-        # one new position attends to everything before it; a fresh sequence is causal
-        out = F.scaled_dot_product_attention(q, k, v, is_causal=not past)
+        if past == 0 or n == 1:  # a fresh sequence is causal; one new position sees everything before it
+            out = F.scaled_dot_product_attention(q, k, v, is_causal=past == 0)
+        else:  # n new positions after `past` cached ones: new position i sees up to past + i
+            seen = torch.ones(n, past + n, dtype=torch.bool, device=x.device).tril(past)
+            out = F.scaled_dot_product_attention(q, k, v, attn_mask=seen)
         x = x + self.proj(out.transpose(1, 2).reshape(b, n, d))
         return x + self.mlp(self.norm2(x))
 
@@ -183,9 +186,9 @@ class IrisWorldModel(nn.Module):
         """The next frame's tokens ``(B, K)`` after history ``tokens`` ``(B, T, K)`` with actions
         ``(B, T, A)`` (the last one leads to the new frame), greedily, one token at a time. With
         ``use_cache`` (default) each new token costs one position's pass over cached keys and
-        values, as IRIS does, and rows whose history (all but the last action) is the same, as
-        a planner's candidates from one state are, share one pass over it; without, the whole
-        sequence is recomputed for every token (same tokens)."""
+        values, as IRIS does, and rows with a common prefix (a planner's candidates from one
+        state) compute it once (:meth:`_shared_prefix_pass`); without, the whole sequence is
+        recomputed for every token (same tokens)."""
         sequence = self._sequence(tokens, actions)
         out = []
         if not use_cache:
@@ -194,19 +197,8 @@ class IrisWorldModel(nn.Module):
                 out.append(nxt)
                 sequence = torch.cat([sequence, self.token_embedding(nxt)[:, None]], 1)
             return torch.stack(out, 1)
-        capacity = sequence.shape[1] + self.k - 1
-        history = torch.cat([tokens.flatten(1).to(actions), actions[:, :-1].flatten(1)], 1)
-        unique, row_of = torch.unique(history, dim=0, return_inverse=True)
-        if len(unique) < len(history):  # the shared history once per distinct row, then each row's action
-            first = torch.zeros(len(unique), dtype=torch.long, device=row_of.device)
-            first.scatter_(0, row_of, torch.arange(len(row_of), device=row_of.device))
-            shared = [KVCache(capacity) for _ in self.blocks]
-            self._blocks(sequence[first, :-1], shared)
-            caches = [cache.select(row_of) for cache in shared]
-            logits = self._logits(sequence[:, -1:], caches, start=sequence.shape[1] - 1)
-        else:
-            caches = [KVCache(capacity) for _ in self.blocks]
-            logits = self._logits(sequence, caches, last_only=True)
+        caches, last = self._shared_prefix_pass(tokens, actions, sequence)
+        logits = self.head(self.norm(last))
         position = sequence.shape[1]
         for i in range(self.k):
             nxt = logits[:, -1].argmax(-1)  # (B,)
@@ -215,6 +207,34 @@ class IrisWorldModel(nn.Module):
                 logits = self._logits(self.token_embedding(nxt)[:, None], caches, start=position)
                 position += 1
         return torch.stack(out, 1)
+
+    def _shared_prefix_pass(self, tokens: torch.Tensor, actions: torch.Tensor, sequence: torch.Tensor):
+        """Every row's sequence through the blocks, each distinct prefix once; returns the rows'
+        caches (with room for the ``K - 1`` tokens to come) and their last position's output.
+
+        The sequence is cut into segments: ``[frame j, action j]`` for every history frame but the
+        newest, then the newest frame, then its action (each row's own). Segment by segment, rows
+        whose whole prefix so far is equal form one group, computed once; a group's cache is
+        gathered from its parent group's before its next segment. A planner's candidates from one
+        state share every observed frame; at later rollout steps they share the oldest frames.
+        """
+        b, t, k = tokens.shape
+        bounds = [(j * (k + 1), (j + 1) * (k + 1)) for j in range(t - 1)]
+        bounds += [((t - 1) * (k + 1), t * (k + 1) - 1), (t * (k + 1) - 1, t * (k + 1))]
+        keys = torch.cat([tokens.to(actions), actions], 2)  # (B, T, K + A): a frame and its action
+        keys = [keys[:, j].flatten(1) for j in range(t - 1)] + [tokens[:, -1].to(actions), actions[:, -1]]
+        capacity = sequence.shape[1] + self.k - 1
+        group = torch.zeros(b, dtype=torch.long, device=tokens.device)  # every row: one group before segment 0
+        caches, x = None, None
+        for (lo, hi), key in zip(bounds, keys):
+            _, new_group = torch.unique(torch.cat([group[:, None].to(key), key], 1), dim=0, return_inverse=True)
+            first = torch.zeros(int(new_group.max()) + 1, dtype=torch.long, device=group.device)
+            first.scatter_(0, new_group, torch.arange(b, device=group.device))  # one row of each group
+            caches = ([KVCache(capacity) for _ in self.blocks] if caches is None
+                      else [cache.select(group[first]) for cache in caches])
+            x = self._blocks(sequence[first, lo:hi], caches, start=lo)
+            group = new_group
+        return [cache.select(group) for cache in caches], x[group, -1:]
 
     # -- training ----------------------------------------------------------------------------
     def loss(self, pixels: torch.Tensor, action: torch.Tensor) -> dict[str, torch.Tensor]:
