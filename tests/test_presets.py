@@ -44,12 +44,13 @@ def test_command_line_overrides_win_over_the_preset():
 
 
 def test_slow_to_train_baselines_get_fewer_quick_epochs_and_paper_trains_every_model_alike():
-    """At quick, DreamerV3 and IRIS train for about DINO-WM's wall time (model_preset/*_quick.yaml),
-    on every env (no env preset resets it); at paper every model trains the paper's epochs."""
+    """At quick (model_preset/*_quick.yaml, on every env: no env preset resets it), DreamerV3 and
+    IRIS train for about DINO-WM's wall time, TD-MPC2 the epochs chosen on its tuning episodes; at
+    paper every model trains the paper's epochs."""
     for env in ("pusht", "wall", "pointmaze"):
         quick = {m: _preset("quick", f"model={m}", f"env={env}").train.epochs
                  for m in ("dinowm", "tdmpc2", "dreamerv3", "iris")}
-        assert quick == {"dinowm": 20, "tdmpc2": 20, "dreamerv3": 4, "iris": 2}, (env, quick)
+        assert quick == {"dinowm": 20, "tdmpc2": 5, "dreamerv3": 4, "iris": 2}, (env, quick)
         assert len({_preset("paper", f"model={m}", f"env={env}").train.epochs
                     for m in ("dinowm", "tdmpc2", "dreamerv3", "iris")}) == 1, env
 
