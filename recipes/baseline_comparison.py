@@ -3,6 +3,7 @@
     python recipes/baseline_comparison.py                                  # all four models on pusht, quick
     python recipes/baseline_comparison.py --models dinowm,dreamerv3 --envs pusht,wall,pointmaze
     python recipes/baseline_comparison.py --envs wall preset=paper         # GPU sizes
+    python recipes/baseline_comparison.py --envs pusht,wall --finished-only  # the table so far, running nothing
 
 Every (model, env) cell is a normal run of the main recipe (``recipes/dinowm.py`` ``run()``) with
 ``model=<name> env=<env>`` and nothing else changed: the same dataset per env (``data.dir``,
@@ -18,7 +19,10 @@ the epochs each model trained (read from its checkpoints: quick gives DreamerV3 
 Writes ``baseline_comparison.md``, ``.csv`` and ``.json`` in ``out_dir`` (default
 ``runs/baselines-${preset.name}-seed${seed}``).
 
-An unknown model name is refused naming the registered ones (dinowm, dreamerv3, iris, tdmpc2).
+``--finished-only`` runs nothing and writes the table of the cells earlier runs finished, ``-``
+for the others: several runs (one per env, say, on as many machines or cores) fill one
+``out_dir``, and this writes their common table. An unknown model name is refused naming the
+registered ones (dinowm, dreamerv3, iris, tdmpc2).
 """
 from __future__ import annotations
 
@@ -35,7 +39,7 @@ from encoder_ablation import compose_config  # noqa: E402
 from dinowm_rl.config import validate_config  # noqa: E402
 from dinowm_rl.data.atomic import check_replaceable, mark_owned  # noqa: E402
 from dinowm_rl.errors import DinoWMError  # noqa: E402
-from dinowm_rl.evaluation.cells import run_cell  # noqa: E402
+from dinowm_rl.evaluation.cells import finished_results, result_config, run_cell  # noqa: E402
 from dinowm_rl.evaluation.tables import Column, write_tables  # noqa: E402
 from dinowm_rl.models.registry import MODELS  # noqa: E402
 from dinowm_rl.runtime import reexec_with_tuned_malloc  # noqa: E402
@@ -58,8 +62,11 @@ def trained_epochs(results: dict) -> int:
     return len(load_checkpoint(Path(results["checkpoint"]), mmap=True).get("epoch_log") or [])
 
 
-def run(models: list[str], envs: list[str], overrides: list[str] = ()) -> list[dict]:
-    """Run every (model, env) cell; returns the table rows (also written to out_dir)."""
+def run(models: list[str], envs: list[str], overrides: list[str] = (), finished_only: bool = False) -> list[dict]:
+    """Run every (model, env) cell; returns the table rows (also written to out_dir).
+
+    ``finished_only``: run nothing; the table of the cells an earlier run finished, with ``-``
+    for the others (a table built by several runs at once, or one still running)."""
     for name in models:
         MODELS.get(name)  # an unknown model fails here, naming the registered ones
     logging.getLogger("torchrl").setLevel(logging.WARNING)
@@ -88,25 +95,33 @@ def run(models: list[str], envs: list[str], overrides: list[str] = ()) -> list[d
         first = model == models[0]
         if not first:  # random, do-nothing and oracle rows do not depend on the model
             row += ["eval.oracle=false", "eval.random_baseline=false"]
+        if finished_only:
+            results = finished_results(cell_out, result_config(compose_config(row)))
+            log.info("cell %d/%d: model=%s env=%s: %s", i + 1, len(cells), model, env,
+                     "finished" if results else "not finished, left out")
+            if results:
+                by_env[env][model] = results
+            continue
         log.info("cell %d/%d: model=%s env=%s -> %s", i + 1, len(cells), model, env, cell_out)
-        results = run_cell(run_recipe, compose_config, row, cell_out)
-        by_env[env][model] = results
+        by_env[env][model] = run_cell(run_recipe, compose_config, row, cell_out)
     table = []
     for model in models:  # epochs from the checkpoints: model presets may train a baseline for fewer
-        epochs = {trained_epochs(by_env[env][model]) for env in envs}
-        table.append({"row": model, "epochs": "/".join(str(e) for e in sorted(epochs)),
-                      **{env: headline(by_env[env][model]) for env in envs},
-                      **{f"{env}_wall_s": by_env[env][model]["wall_time_s"] for env in envs}})
+        done = {env: by_env[env][model] for env in envs if model in by_env[env]}
+        epochs = {trained_epochs(r) for r in done.values()}
+        table.append({"row": model, "epochs": "/".join(str(e) for e in sorted(epochs)) or None,
+                      **{env: headline(r) for env, r in done.items()},
+                      **{f"{env}_wall_s": r["wall_time_s"] for env, r in done.items()}})
     first = models[0]
     for label, key in (("random actions", "random_"), ("do nothing", "do_nothing_"),
                        ("oracle (simulator state)", "oracle_")):
         cells_of = {}
         for env in envs:
-            r = by_env[env][first]
-            metric = "chamfer_distance" if r["metric"] == "chamfer" else "success_rate"
-            cells_of[env] = r[f"{key}{metric}"]
+            r = by_env[env].get(first)
+            if r is not None:
+                metric = "chamfer_distance" if r["metric"] == "chamfer" else "success_rate"
+                cells_of[env] = r[f"{key}{metric}"]
         table.append({"row": label, **cells_of})
-    n = {env: by_env[env][first]["n_episodes"] for env in envs}
+    n = {env: by_env[env][first]["n_episodes"] if first in by_env[env] else "-" for env in envs}
     columns = [Column("", "row"), Column("epochs", "epochs"),
                *(Column(f"{env} ({n[env]} eps)", env, "{:.2f}") for env in envs),
                *(Column(f"{env} wall s", f"{env}_wall_s", "{:.0f}") for env in envs)]
@@ -116,7 +131,8 @@ def run(models: list[str], envs: list[str], overrides: list[str] = ()) -> list[d
             f"oracle plans in the simulator with its state (an upper bound, not a method).\n\n")
     write_tables(out, "baseline_comparison", head, columns, table,
                  meta={"models": models, "envs": envs, "preset": settings.preset.name, "eval_seed": ev.seed,
-                       "n_episodes": n, "cells": {env: {m: str(out / env / m) for m in models} for env in envs}})
+                       "n_episodes": n, "cells": {env: {m: str(out / env / m) for m in models} for env in envs},
+                       "finished": {env: sorted(by_env[env]) for env in envs}})
     log.info("baseline comparison written to %s", out / "baseline_comparison.md")
     return table
 
@@ -126,11 +142,14 @@ def main(argv: list[str]) -> None:
                                      epilog="Other arguments are Hydra overrides of the main recipe's config.")
     parser.add_argument("--models", default="dinowm,dreamerv3,tdmpc2,iris", help="comma-separated MODELS names")
     parser.add_argument("--envs", default="pusht", help="comma-separated ENVS names")
+    parser.add_argument("--finished-only", action="store_true",
+                        help="run nothing: write the table of the cells earlier runs finished ('-' for the rest)")
     args, rest = parser.parse_known_args(argv)
     logging.basicConfig(level=logging.INFO, format="[%(asctime)s][%(name)s][%(levelname)s] - %(message)s")
     check_overrides(rest)
     try:
-        run([m for m in args.models.split(",") if m], [e for e in args.envs.split(",") if e], rest)
+        run([m for m in args.models.split(",") if m], [e for e in args.envs.split(",") if e], rest,
+            finished_only=args.finished_only)
     except DinoWMError as err:
         log.error("%s", err)
         sys.exit(2)

@@ -146,6 +146,10 @@ def test_baseline_comparison_writes_models_by_envs_with_the_reference_rows(tmp_p
     real_run = recipe.run_recipe
     monkeypatch.setattr(recipe, "run_recipe", lambda cfg: stages.append(list(cfg.stages)) or real_run(cfg))
     assert recipe.run(["dinowm", "tdmpc2"], ["point"], overrides) == rows and stages == []
+    partial = recipe.run(["dinowm", "tdmpc2", "iris"], ["point"], overrides, finished_only=True)
+    assert stages == [] and partial[:2] == rows[:2]  # nothing run; the iris cell was never run: "-"
+    assert partial[2]["row"] == "iris" and partial[2].get("point") is None
+    assert "| iris | - | - |" in (tmp_path / "cmp" / "baseline_comparison.md").read_text()
     assert recipe.run(["dinowm", "tdmpc2"], ["point"], [*overrides, "planner.optim_steps=3"])
     assert stages == [["evaluate"], ["evaluate"]]
 
