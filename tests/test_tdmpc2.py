@@ -152,6 +152,10 @@ def test_baseline_comparison_writes_models_by_envs_with_the_reference_rows(tmp_p
     assert "| iris | - | - |" in (tmp_path / "cmp" / "baseline_comparison.md").read_text()
     assert recipe.run(["dinowm", "tdmpc2"], ["point"], [*overrides, "planner.optim_steps=3"])
     assert stages == [["evaluate"], ["evaluate"]]
+    # a training setting changed: both cells retrain, their earlier checkpoints kept aside
+    assert recipe.run(["dinowm", "tdmpc2"], ["point"], [*overrides, "train.max_steps_per_epoch=2"])
+    assert len(stages) == 4 and all("train" in s for s in stages[2:])
+    assert (tmp_path / "cmp" / "point" / "tdmpc2" / "checkpoints.stale" / "last.pt").is_file()
 
 
 def test_baseline_comparison_refuses_an_unknown_model_naming_the_registered_ones(tmp_path):

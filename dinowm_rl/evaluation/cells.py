@@ -8,8 +8,10 @@ added to the table), running it again must not redo finished cells:
   beside it in ``cell.json``) is read back as it is: nothing is trained or planned again;
 * a cell with a checkpoint trained under the same training settings (:data:`TRAINING_KEYS`) but no
   matching results (a new planner setting, more episodes) is re-planned only (``stages=[evaluate]``);
-* any other cell runs in full: a changed model, data or training setting retrains. (A checkpoint
-  without ``cell.json``, left by a table run before cells were recorded, is re-planned.)
+* any other cell runs in full: a changed model, data or training setting retrains. The cell's
+  earlier ``checkpoints/`` folder is first renamed ``checkpoints.stale/`` (replacing an older one),
+  since the recipe refuses to train over a checkpoint. (A checkpoint without ``cell.json``, left
+  by a table run before cells were recorded, is re-planned.)
 
 The config compared is the whole composed config with every value resolved, less the keys that
 do not change a result: ``stages`` (which work a run had left), ``progress`` and the worker
@@ -33,13 +35,15 @@ Examples:
     >>> _ = run_cell(fake_run, compose, ["eval.n=2"], out)  # the same cell: read back, not re-run
     >>> _ = run_cell(fake_run, compose, ["eval.n=3"], out)  # another setting: re-planned only
     >>> _ = run_cell(fake_run, compose, ["eval.n=3", "train.epochs=2"], out)  # a training setting: retrained
-    >>> calls
-    [['train', 'evaluate'], ['evaluate'], ['train', 'evaluate']]
+    >>> calls, (out / "checkpoints.stale" / "last.pt").exists()
+    ([['train', 'evaluate'], ['evaluate'], ['train', 'evaluate']], True)
 """
 from __future__ import annotations
 
 import json
 import logging
+import os
+import shutil
 from pathlib import Path
 from typing import Callable
 
@@ -125,6 +129,12 @@ def run_cell(run_recipe: Callable, compose: Callable, overrides: list[str], out:
         return done
     if reusable_checkpoint(out, config):
         overrides = [*overrides, "stages=[evaluate]"]  # trained by an earlier run: re-plan only
+    elif (out / "checkpoints").exists():  # trained under other settings: kept aside, then retrained
+        stale = out / "checkpoints.stale"
+        if stale.exists():
+            shutil.rmtree(stale)
+        os.replace(out / "checkpoints", stale)
+        log.info("%s: its earlier checkpoints moved to %s", out, stale)
     results = run_recipe(compose(overrides))
     if results:
         write_json_atomic(out / CELL_FILE, {"config": config, "checkpoint": _checkpoint_stamp(out)})
