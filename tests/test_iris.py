@@ -143,3 +143,32 @@ def test_trains_and_plans_through_the_recipe_and_rebuilds_from_its_checkpoint(tm
     assert results["n_episodes"] == 2 and 0 <= results["success_rate"] <= 1
     again = recipe.run(tiny_config(tmp_path, *overrides, "stages=[evaluate]", drop=DINOWM_SIZES))
     assert again["episodes"] == results["episodes"]
+
+
+def test_codes_no_frame_uses_are_restarted_onto_encoder_vectors():
+    """A plain VQ collapsed to one code on PushT quick; every `restart_dead_codes` training steps
+    the unused codes move onto this batch's encoder vectors, the used ones stay."""
+    torch.manual_seed(0)
+    model = IrisWorldModel(frame_size=16, action_dim=2, history=2, grid=2, codes=32, code_dim=8, channels=8,
+                           dim=16, depth=1, heads=2, restart_dead_codes=2).train()
+    g = torch.Generator().manual_seed(0)
+    pixels = torch.randint(0, 256, (4, 3, 16, 16, 3), dtype=torch.uint8, generator=g)
+    action = torch.randn(4, 2, 2, generator=g)
+    with torch.no_grad():
+        z = model._encode(pixels.flatten(0, 1)).flatten(0, 1)
+        used = set(model._quantise(z).tolist())
+        before = model.codebook.weight.clone()
+        first = model.loss(pixels, action)
+        assert torch.equal(model.codebook.weight, before)  # step 1 of 2: counted only
+        model.loss(pixels, action)
+        changed = {i for i in range(32) if not torch.equal(model.codebook.weight[i], before[i])}
+    assert changed == set(range(32)) - used and len(used) < 32
+    moved = model.codebook.weight[sorted(changed)].detach()
+    assert (moved[:, None] - z).norm(dim=-1).min(1).values.max() < 1e-6  # each one an encoder vector
+    assert 1 <= first["code_perplexity"] <= len(used) + 1e-4  # the batch's codebook use
+    model.eval()
+    with torch.no_grad():
+        weight = model.codebook.weight.clone()
+        model.loss(pixels, action)
+        model.loss(pixels, action)
+    assert torch.equal(model.codebook.weight, weight)  # never outside training

@@ -26,7 +26,7 @@ from tensordict import TensorDict, TensorDictBase
 from torch import nn
 from torchrl.data import Bounded, Composite, Unbounded
 
-from dinowm_rl.config import POSITIVE, Checked
+from dinowm_rl.config import NON_NEGATIVE, POSITIVE, Checked
 from dinowm_rl.errors import ConfigError
 from dinowm_rl.models.decoder import TransposedConvDecoder, to_unit
 from dinowm_rl.models.latent_goal_env import LatentGoalEntry, LatentGoalEnv
@@ -46,6 +46,8 @@ class IrisOptions(Checked):
     depth: int = field(default=2, metadata=POSITIVE)  # transformer blocks
     heads: int = field(default=4, metadata=POSITIVE)
     commitment: float = field(default=0.25, metadata=POSITIVE)  # VQ commitment weight
+    normalized_codes: bool = True  # l2-normalised codes and encoder vectors (cosine VQ)
+    restart_dead_codes: int = field(default=20, metadata=NON_NEGATIVE)  # steps between restarts of unused codes (0: never)
 
     def check(self) -> None:
         if self.dim % self.heads:
@@ -121,16 +123,23 @@ class IrisWorldModel(nn.Module):
 
     def __init__(self, frame_size: int, action_dim: int, history: int, grid: int = 4, codes: int = 512,
                  code_dim: int = 64, channels: int = 32, dim: int = 128, depth: int = 2, heads: int = 4,
-                 commitment: float = 0.25):
+                 commitment: float = 0.25, normalized_codes: bool = True, restart_dead_codes: int = 20):
         super().__init__()
         self.dims = dict(frame_size=frame_size, action_dim=action_dim, history=history, grid=grid, codes=codes,
-                         code_dim=code_dim, channels=channels, dim=dim, depth=depth, heads=heads, commitment=commitment)
+                         code_dim=code_dim, channels=channels, dim=dim, depth=depth, heads=heads, commitment=commitment,
+                         normalized_codes=normalized_codes, restart_dead_codes=restart_dead_codes)
         c, self.k, self.history, self.commitment = channels, grid * grid, history, commitment
+        self.normalized_codes, self.restart_dead_codes = normalized_codes, restart_dead_codes
+        # training steps' code counts since the last restart of unused codes (not saved: a resumed
+        # run starts a fresh count)
+        self.register_buffer("_code_counts", torch.zeros(codes), persistent=False)
+        self._counted_steps = 0
         self.encoder = nn.Sequential(
             nn.Conv2d(3, c, 4, stride=2, padding=1), nn.ReLU(), nn.Conv2d(c, c, 4, stride=2, padding=1), nn.ReLU(),
             nn.Conv2d(c, code_dim, 3, padding=1), nn.AdaptiveAvgPool2d(grid))
         self.codebook = nn.Embedding(codes, code_dim)
-        nn.init.uniform_(self.codebook.weight, -1.0 / codes, 1.0 / codes)
+        if not normalized_codes:  # the original VQ-VAE init; unit codes start spread over the sphere (N(0, 1))
+            nn.init.uniform_(self.codebook.weight, -1.0 / codes, 1.0 / codes)
         self.decoder = TransposedConvDecoder(self.k, code_dim, frame_size, channels)
         self.token_embedding = nn.Embedding(codes, dim)
         self.action_embedding = nn.Linear(action_dim, dim)
@@ -143,11 +152,17 @@ class IrisWorldModel(nn.Module):
     def _encode(self, pixels: torch.Tensor) -> torch.Tensor:
         """``(N, S, S, 3)`` uint8 -> continuous ``(N, K, code_dim)``."""
         x = to_unit(pixels).permute(0, 3, 1, 2) - 0.5
-        return self.encoder(x).flatten(2).transpose(1, 2)
+        z = self.encoder(x).flatten(2).transpose(1, 2)
+        return F.normalize(z, dim=-1) if self.normalized_codes else z
+
+    def _codebook(self) -> torch.Tensor:
+        """The code vectors ``(codes, code_dim)``: unit vectors with ``normalized_codes``."""
+        w = self.codebook.weight
+        return F.normalize(w, dim=-1) if self.normalized_codes else w
 
     def _quantise(self, z: torch.Tensor) -> torch.Tensor:
         """Nearest code index of every vector ``(..., code_dim)`` -> ``(...)``."""
-        distances = (z.unsqueeze(-2) - self.codebook.weight).pow(2).sum(-1)
+        distances = (z.unsqueeze(-2) - self._codebook()).pow(2).sum(-1)
         return distances.argmin(-1)
 
     @torch.no_grad()
@@ -157,7 +172,7 @@ class IrisWorldModel(nn.Module):
         return self._quantise(self._encode(pixels.reshape(-1, *pixels.shape[-3:]))).view(*lead, self.k)
 
     def code_vectors(self, tokens: torch.Tensor) -> torch.Tensor:
-        return self.codebook(tokens)
+        return F.embedding(tokens, self._codebook())
 
     # -- transformer -------------------------------------------------------------------------
     def _sequence(self, tokens: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
@@ -242,7 +257,10 @@ class IrisWorldModel(nn.Module):
         b, t = pixels.shape[:2]
         z = self._encode(pixels.flatten(0, 1))  # (B*(H+1), K, d)
         ids = self._quantise(z.detach())
-        q = self.codebook(ids)
+        if self.training and self.restart_dead_codes:
+            self._restart_unused_codes(ids, z.detach())
+            ids = self._quantise(z.detach())
+        q = self.code_vectors(ids)
         vq = F.mse_loss(q, z.detach()) + self.commitment * F.mse_loss(z, q.detach())
         z_q = z + (q - z).detach()  # straight-through
         reconstruction = F.mse_loss(self.decoder(z_q), to_unit(pixels.flatten(0, 1)))
@@ -255,8 +273,35 @@ class IrisWorldModel(nn.Module):
         prediction = F.cross_entropy(logits[keep], targets[keep])
         loss = reconstruction + vq + prediction
         accuracy = (logits[keep].argmax(-1) == targets[keep]).float().mean()
+        # codebook use: the perplexity of the batch's codes (1: every frame one code, a collapse)
+        share = torch.bincount(ids.flatten(), minlength=self.codebook.num_embeddings).float() / ids.numel()
+        perplexity = torch.exp(-(share * share.clamp_min(1e-12).log()).sum())
         return {"loss": loss, "reconstruction_loss": reconstruction.detach(), "vq_loss": vq.detach(),
-                "token_loss": prediction.detach(), "token_accuracy": accuracy.detach()}
+                "token_loss": prediction.detach(), "token_accuracy": accuracy.detach(), "code_perplexity": perplexity}
+
+    @torch.no_grad()
+    def _restart_unused_codes(self, ids: torch.Tensor, z: torch.Tensor) -> None:
+        """Every ``restart_dead_codes`` training steps, codes no frame used since the last check
+        are moved onto encoder vectors of this batch (drawn with the seeded global generator),
+        as in Jukebox and SoundStream. Without it the codebook collapsed to a single code within
+        the first epoch on PushT quick (every frame one token: a world model that sees nothing).
+        Under torchrun the counts are summed over ranks and rank 0's draws are broadcast, so the
+        codebooks stay equal."""
+        self._code_counts += torch.bincount(ids.flatten(), minlength=len(self._code_counts)).to(self._code_counts)
+        self._counted_steps += 1
+        if self._counted_steps < self.restart_dead_codes:
+            return
+        distributed = torch.distributed.is_available() and torch.distributed.is_initialized()
+        if distributed:
+            torch.distributed.all_reduce(self._code_counts)
+        dead = self._code_counts == 0
+        flat = z.reshape(-1, z.shape[-1])
+        picks = flat[torch.randint(len(flat), (len(dead),), device=flat.device)]
+        if distributed:
+            torch.distributed.broadcast(picks, 0)
+        self.codebook.weight[dead] = picks[dead].to(self.codebook.weight)
+        self._code_counts.zero_()
+        self._counted_steps = 0
 
     def _sequence_targets(self, tokens: torch.Tensor) -> torch.Tensor:
         """Token id at every sequence element, -1 at action slots: ``(B, T * (K + 1))``."""
@@ -348,7 +393,7 @@ class IrisEntry(LatentGoalEntry):
     def build(self, options: IrisOptions, dims: ModelDims, history: int) -> IrisWorldModel:
         return IrisWorldModel(dims.frame_shape[0], dims.action_dim, history, options.grid, options.codes,
                               options.code_dim, options.channels, options.dim, options.depth, options.heads,
-                              options.commitment)
+                              options.commitment, options.normalized_codes, options.restart_dead_codes)
 
     def loss(self, model: IrisWorldModel, batch: TensorDictBase) -> dict[str, torch.Tensor]:
         return model.loss(batch["frames"], batch["action"])

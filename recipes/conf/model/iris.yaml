@@ -10,3 +10,5 @@ dim: 128           # transformer width
 depth: 2
 heads: 4
 commitment: 0.25
+normalized_codes: true    # l2-normalised codes and encoder vectors (cosine VQ, as ViT-VQGAN)
+restart_dead_codes: 20    # every 20 training steps, codes no frame used move onto encoder vectors (0: never); plain VQ collapsed to one code on PushT quick
