@@ -8,6 +8,8 @@ added to the table), running it again must not redo finished cells:
   beside it in ``cell.json``) is read back as it is: nothing is trained or planned again;
 * a cell with a checkpoint trained under the same training settings (:data:`TRAINING_KEYS`) but no
   matching results (a new planner setting, more episodes) is re-planned only (``stages=[evaluate]``);
+* a cell whose training stopped part-way (``cell.json`` says it was training under the same
+  settings) resumes from its last checkpoint (``train.resume=true``);
 * any other cell runs in full: a changed model, data or training setting retrains. The cell's
   earlier ``checkpoints/`` folder is first renamed ``checkpoints.stale/`` (replacing an older one),
   since the recipe refuses to train over a checkpoint. (A checkpoint without ``cell.json``, left
@@ -104,13 +106,22 @@ def finished_results(out: Path, config: dict) -> dict | None:
         return None
 
 
+def interrupted_training(out: Path, config: dict) -> bool:
+    """Whether the cell's training under ``config``'s training settings stopped part-way."""
+    record = _record(out)
+    return (record is not None and record.get("state") == "training" and _checkpoint_stamp(out) is not None
+            and _training_part(record.get("config", {})) == _training_part(config))
+
+
 def reusable_checkpoint(out: Path, config: dict) -> bool:
-    """Whether the cell's checkpoint was trained under ``config``'s training settings."""
+    """Whether the cell's checkpoint was trained (to the end) under ``config``'s training settings."""
     if _checkpoint_stamp(out) is None:
         return False
     record = _record(out)
     if record is None:
         return True  # left by a table run that did not record its cells
+    if record.get("state") == "training":
+        return False
     same = _training_part(record.get("config", {})) == _training_part(config)
     if not same:
         changed = [k for k in TRAINING_KEYS if record.get("config", {}).get(k) != config.get(k)]
@@ -127,7 +138,10 @@ def run_cell(run_recipe: Callable, compose: Callable, overrides: list[str], out:
     if done is not None:
         log.info("reusing %s: %s records this config and checkpoint", out / "results.json", CELL_FILE)
         return done
-    if reusable_checkpoint(out, config):
+    if interrupted_training(out, config):
+        overrides = [*overrides, "train.resume=true"]
+        log.info("%s: its training stopped part-way: resuming from its last checkpoint", out)
+    elif reusable_checkpoint(out, config):
         overrides = [*overrides, "stages=[evaluate]"]  # trained by an earlier run: re-plan only
     elif (out / "checkpoints").exists():  # trained under other settings: kept aside, then retrained
         stale = out / "checkpoints.stale"
@@ -135,7 +149,11 @@ def run_cell(run_recipe: Callable, compose: Callable, overrides: list[str], out:
             shutil.rmtree(stale)
         os.replace(out / "checkpoints", stale)
         log.info("%s: its earlier checkpoints moved to %s", out, stale)
-    results = run_recipe(compose(overrides))
+    cfg = compose(overrides)
+    if "train" in cfg.stages:  # a crash from here on resumes, see interrupted_training
+        out.mkdir(parents=True, exist_ok=True)
+        write_json_atomic(out / CELL_FILE, {"config": config, "checkpoint": None, "state": "training"})
+    results = run_recipe(cfg)
     if results:
         write_json_atomic(out / CELL_FILE, {"config": config, "checkpoint": _checkpoint_stamp(out)})
     return results
