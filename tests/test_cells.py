@@ -49,3 +49,15 @@ def test_a_cell_killed_while_planning_replans_without_retraining(tmp_path):
     (out / "results.json").unlink()  # as if the evaluate stage had died before writing it
     run_cell(recipe, compose, ["eval.n=2"], out)
     assert recipe.calls[-1] == (["evaluate"], False)
+
+
+def test_a_cell_never_claims_a_folder_it_did_not_write(tmp_path):
+    from dinowm_rl.errors import DataError
+
+    out = tmp_path / "cell"
+    out.mkdir()
+    (out / "notes.txt").write_text("mine")
+    recipe = FakeRecipe(out)
+    with pytest.raises(DataError, match="did not write"):
+        run_cell(recipe, compose, [], out)
+    assert recipe.calls == [] and sorted(p.name for p in out.iterdir()) == ["notes.txt"]

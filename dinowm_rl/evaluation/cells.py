@@ -51,7 +51,7 @@ from typing import Callable
 
 from omegaconf import OmegaConf
 
-from dinowm_rl.data.atomic import write_json_atomic
+from dinowm_rl.data.atomic import check_replaceable, mark_owned, write_json_atomic
 from dinowm_rl.train.checkpoint import LAST
 
 log = logging.getLogger(__name__)
@@ -151,7 +151,11 @@ def run_cell(run_recipe: Callable, compose: Callable, overrides: list[str], out:
         log.info("%s: its earlier checkpoints moved to %s", out, stale)
     cfg = compose(overrides)
     if "train" in cfg.stages:  # a crash from here on resumes, see interrupted_training
+        from dinowm_rl.pipeline import HYDRA_FILES, RUN_KIND
+
+        check_replaceable(out, RUN_KIND, "out_dir", ignore=HYDRA_FILES)  # never claim a folder not ours
         out.mkdir(parents=True, exist_ok=True)
+        mark_owned(out, RUN_KIND)  # the run's folder, as the recipe marks it: cell.json is ours
         write_json_atomic(out / CELL_FILE, {"config": config, "checkpoint": None, "state": "training"})
     results = run_recipe(cfg)
     if results:
