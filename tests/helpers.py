@@ -63,3 +63,18 @@ def load_recipe(name: str = "dinowm_pusht"):
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
     return module
+
+
+def adam_steps(model, loss_fn, steps: int, lr: float):
+    """``steps`` Adam steps on ``loss_fn()["loss"]`` over ``model``'s parameters; returns the last
+    step's loss tensor (taken before its update)."""
+    import torch
+
+    opt = torch.optim.Adam(model.parameters(), lr=lr)
+    loss = None
+    for _ in range(steps):
+        loss = loss_fn()["loss"]
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    return loss

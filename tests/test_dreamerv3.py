@@ -8,7 +8,7 @@ from torchrl.modules import CEMPlanner
 
 from dinowm_rl.errors import ConfigError
 from dinowm_rl.models.dreamerv3 import DreamerV3Env, DreamerV3WorldModel
-from helpers import DINOWM_SIZES, load_recipe, tiny_config
+from helpers import DINOWM_SIZES, adam_steps, load_recipe, tiny_config
 
 
 def tiny_model(seed=0):
@@ -22,13 +22,8 @@ def test_training_steps_reduce_the_loss():
     g = torch.Generator().manual_seed(1)
     pixels = torch.randint(0, 256, (6, 3, 16, 16, 3), dtype=torch.uint8, generator=g)
     proprio, action = torch.randn(6, 3, 2, generator=g), torch.randn(6, 2, 3, generator=g)
-    opt = torch.optim.Adam(model.parameters(), lr=3e-3)
     first = model.loss(pixels, proprio, action)
-    for _ in range(40):
-        loss = model.loss(pixels, proprio, action)["loss"]
-        opt.zero_grad()
-        loss.backward()
-        opt.step()
+    adam_steps(model, lambda: model.loss(pixels, proprio, action), 40, lr=3e-3)
     last = model.loss(pixels, proprio, action)
     assert last["reconstruction_loss"] < 0.7 * first["reconstruction_loss"] and last["loss"] < first["loss"]
 

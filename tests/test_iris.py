@@ -1,12 +1,15 @@
 """model=iris, the IRIS-style baseline: its losses train, tokens are predicted one by one, its model
 env is a valid TorchRL env, CEM lowers its goal distance, and its checkpoint rebuilds it."""
+import math
+
+import pytest
 import torch
 from tensordict import TensorDict
 from torchrl.envs.utils import check_env_specs
 from torchrl.modules import CEMPlanner
 
 from dinowm_rl.models.iris import IrisEnv, IrisWorldModel
-from helpers import DINOWM_SIZES, load_recipe, tiny_config
+from helpers import DINOWM_SIZES, adam_steps, load_recipe, tiny_config
 
 
 def tiny_model(seed=0, history=2, depth=1):
@@ -20,13 +23,8 @@ def test_training_steps_reduce_every_loss():
     g = torch.Generator().manual_seed(1)
     pixels = torch.randint(0, 256, (6, 3, 16, 16, 3), dtype=torch.uint8, generator=g)
     action = torch.randn(6, 2, 2, generator=g)
-    opt = torch.optim.Adam(model.parameters(), lr=3e-3)
     first = model.loss(pixels, action)
-    for _ in range(40):
-        loss = model.loss(pixels, action)["loss"]
-        opt.zero_grad()
-        loss.backward()
-        opt.step()
+    adam_steps(model, lambda: model.loss(pixels, action), 40, lr=3e-3)
     last = model.loss(pixels, action)
     assert last["loss"] < 0.7 * first["loss"]
     assert last["reconstruction_loss"] < first["reconstruction_loss"]
@@ -156,7 +154,8 @@ def test_codes_no_frame_uses_are_restarted_onto_encoder_vectors():
     action = torch.randn(4, 2, 2, generator=g)
     with torch.no_grad():
         z = model._encode(pixels.flatten(0, 1)).flatten(0, 1)
-        used = set(model._quantise(z).tolist())
+        ids = model._quantise(z).tolist()
+        used = set(ids)
         before = model.codebook.weight.clone()
         first = model.loss(pixels, action)
         assert torch.equal(model.codebook.weight, before)  # step 1 of 2: counted only
@@ -165,7 +164,8 @@ def test_codes_no_frame_uses_are_restarted_onto_encoder_vectors():
     assert changed == set(range(32)) - used and len(used) < 32
     moved = model.codebook.weight[sorted(changed)].detach()
     assert (moved[:, None] - z).norm(dim=-1).min(1).values.max() < 1e-6  # each one an encoder vector
-    assert 1 <= first["code_perplexity"] <= len(used) + 1e-4  # the batch's codebook use
+    shares = [ids.count(code) / len(ids) for code in used]  # the batch's codebook use, counted here
+    assert first["code_perplexity"].item() == pytest.approx(math.exp(-sum(p * math.log(p) for p in shares)))
     model.eval()
     with torch.no_grad():
         weight = model.codebook.weight.clone()

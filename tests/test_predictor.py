@@ -1,6 +1,7 @@
 import torch
 
 from dinowm_rl.models import CausalFramePredictor, DinoWorldModel, frame_causal_mask
+from helpers import adam_steps
 
 
 def test_mask_is_block_lower_triangular():
@@ -52,13 +53,8 @@ def test_world_model_loss_excludes_action_dims_and_trains(tiny_wm_config):
     z = torch.randn(8, 4, 4, 8)
     p = torch.randn(8, 4, 2)
     a = torch.randn(8, 3, 4)
-    opt = torch.optim.Adam(wm.parameters(), lr=1e-2)
     first = wm.loss(z, p, a)["loss"].item()
-    for _ in range(30):
-        loss = wm.loss(z, p, a)["loss"]
-        opt.zero_grad()
-        loss.backward()
-        opt.step()
+    loss = adam_steps(wm, lambda: wm.loss(z, p, a), 30, lr=1e-2)
     assert loss.item() < 0.5 * first
     # predict_next returns (visual, proprio embedding) of the next frame
     v, pe = wm.predict_next(z[:, :3], wm.embed_proprio(p[:, :3]), a)

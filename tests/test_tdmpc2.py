@@ -9,7 +9,7 @@ from torchrl.modules import CEMPlanner
 from dinowm_rl.models.registry import MODELS, ModelDims
 from dinowm_rl.models.tdmpc2 import TdMpc2Env, TdMpc2WorldModel
 from dinowm_rl.errors import ConfigError
-from helpers import DINOWM_SIZES, load_recipe, tiny_config
+from helpers import DINOWM_SIZES, adam_steps, load_recipe, tiny_config
 
 
 def tiny_model(seed=0):
@@ -23,13 +23,8 @@ def test_training_steps_reduce_the_consistency_loss():
     g = torch.Generator().manual_seed(1)
     pixels = torch.randint(0, 256, (8, 3, 28, 28, 3), dtype=torch.uint8, generator=g)
     proprio, action = torch.randn(8, 3, 2, generator=g), torch.randn(8, 2, 4, generator=g)
-    opt = torch.optim.Adam(model.parameters(), lr=3e-3)
     first = model.loss(pixels, proprio, action)["loss"].item()
-    for _ in range(30):
-        loss = model.loss(pixels, proprio, action)["loss"]
-        opt.zero_grad()
-        loss.backward()
-        opt.step()
+    adam_steps(model, lambda: model.loss(pixels, proprio, action), 30, lr=3e-3)
     assert model.loss(pixels, proprio, action)["loss"].item() < 0.5 * first
 
 
@@ -45,13 +40,8 @@ def test_anti_collapse_terms_keep_the_encoder_from_collapsing_to_a_constant():
         model = TdMpc2WorldModel(frame_size=28, proprio_dim=2, action_dim=4, latent_dim=16, simnorm_dim=4,
                                  channels=4, mlp_dim=32, variance_weight=variance_weight,
                                  variance_target=0.1, covariance_weight=covariance_weight)
-        opt = torch.optim.Adam(model.parameters(), lr=3e-3)
         start = model.loss(pixels, proprio, action)["latent_spread"].item()
-        for _ in range(60):
-            loss = model.loss(pixels, proprio, action)["loss"]
-            opt.zero_grad()
-            loss.backward()
-            opt.step()
+        adam_steps(model, lambda: model.loss(pixels, proprio, action), 60, lr=3e-3)
         return start, model.loss(pixels, proprio, action)
 
     start, plain = spread_after_training(0.0, 0.0)
