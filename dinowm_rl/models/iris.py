@@ -257,9 +257,8 @@ class IrisWorldModel(nn.Module):
         b, t = pixels.shape[:2]
         z = self._encode(pixels.flatten(0, 1))  # (B*(H+1), K, d)
         ids = self._quantise(z.detach())
-        if self.training and self.restart_dead_codes:
-            self._restart_unused_codes(ids, z.detach())
-            ids = self._quantise(z.detach())
+        if self.training and self.restart_dead_codes and self._restart_unused_codes(ids, z.detach()):
+            ids = self._quantise(z.detach())  # some codes moved: quantise against the new codebook
         q = self.code_vectors(ids)
         vq = F.mse_loss(q, z.detach()) + self.commitment * F.mse_loss(z, q.detach())
         z_q = z + (q - z).detach()  # straight-through
@@ -280,17 +279,17 @@ class IrisWorldModel(nn.Module):
                 "token_loss": prediction.detach(), "token_accuracy": accuracy.detach(), "code_perplexity": perplexity}
 
     @torch.no_grad()
-    def _restart_unused_codes(self, ids: torch.Tensor, z: torch.Tensor) -> None:
+    def _restart_unused_codes(self, ids: torch.Tensor, z: torch.Tensor) -> bool:
         """Every ``restart_dead_codes`` training steps, codes no frame used since the last check
         are moved onto encoder vectors of this batch (drawn with the seeded global generator),
         as in Jukebox and SoundStream. Without it the codebook collapsed to a single code within
         the first epoch on PushT quick (every frame one token: a world model that sees nothing).
         Under torchrun the counts are summed over ranks and rank 0's draws are broadcast, so the
-        codebooks stay equal."""
+        codebooks stay equal. Returns whether any code moved."""
         self._code_counts += torch.bincount(ids.flatten(), minlength=len(self._code_counts)).to(self._code_counts)
         self._counted_steps += 1
         if self._counted_steps < self.restart_dead_codes:
-            return
+            return False
         distributed = torch.distributed.is_available() and torch.distributed.is_initialized()
         if distributed:
             torch.distributed.all_reduce(self._code_counts)
@@ -302,6 +301,7 @@ class IrisWorldModel(nn.Module):
         self.codebook.weight[dead] = picks[dead].to(self.codebook.weight)
         self._code_counts.zero_()
         self._counted_steps = 0
+        return bool(dead.any())
 
     def _sequence_targets(self, tokens: torch.Tensor) -> torch.Tensor:
         """Token id at every sequence element, -1 at action slots: ``(B, T * (K + 1))``."""
