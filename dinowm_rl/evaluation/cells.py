@@ -52,6 +52,7 @@ from typing import Callable
 from omegaconf import OmegaConf
 
 from dinowm_rl.data.atomic import check_replaceable, mark_owned, write_json_atomic
+from dinowm_rl.pipeline import HYDRA_FILES, RUN_KIND
 from dinowm_rl.train.checkpoint import LAST
 
 log = logging.getLogger(__name__)
@@ -94,10 +95,7 @@ def _training_part(config: dict) -> dict:
     return {k: config.get(k) for k in TRAINING_KEYS}
 
 
-def finished_results(out: Path, config: dict) -> dict | None:
-    """The cell's ``results.json`` if ``cell.json`` says it came from ``config`` and the present
-    checkpoint; else ``None``."""
-    record = _record(out)
+def _finished(out: Path, record: dict | None, config: dict) -> dict | None:
     if record is None or record.get("config") != config or record.get("checkpoint") != _checkpoint_stamp(out):
         return None
     try:
@@ -106,27 +104,10 @@ def finished_results(out: Path, config: dict) -> dict | None:
         return None
 
 
-def interrupted_training(out: Path, config: dict) -> bool:
-    """Whether the cell's training under ``config``'s training settings stopped part-way."""
-    record = _record(out)
-    return (record is not None and record.get("state") == "training" and _checkpoint_stamp(out) is not None
-            and _training_part(record.get("config", {})) == _training_part(config))
-
-
-def reusable_checkpoint(out: Path, config: dict) -> bool:
-    """Whether the cell's checkpoint was trained (to the end) under ``config``'s training settings."""
-    if _checkpoint_stamp(out) is None:
-        return False
-    record = _record(out)
-    if record is None:
-        return True  # left by a table run that did not record its cells
-    if record.get("state") == "training":
-        return False
-    same = _training_part(record.get("config", {})) == _training_part(config)
-    if not same:
-        changed = [k for k in TRAINING_KEYS if record.get("config", {}).get(k) != config.get(k)]
-        log.info("%s: %s changed since its checkpoint was trained: retraining", out, ", ".join(changed))
-    return same
+def finished_results(out: Path, config: dict) -> dict | None:
+    """The cell's ``results.json`` if ``cell.json`` says it came from ``config`` and the present
+    checkpoint; else ``None``."""
+    return _finished(Path(out), _record(Path(out)), config)
 
 
 def run_cell(run_recipe: Callable, compose: Callable, overrides: list[str], out: Path) -> dict:
@@ -134,26 +115,30 @@ def run_cell(run_recipe: Callable, compose: Callable, overrides: list[str], out:
     its results. ``overrides`` must set ``out_dir`` to ``out`` for a real recipe run."""
     out = Path(out)
     config = result_config(compose(overrides))
-    done = finished_results(out, config)
+    record = _record(out)
+    done = _finished(out, record, config)
     if done is not None:
         log.info("reusing %s: %s records this config and checkpoint", out / "results.json", CELL_FILE)
         return done
-    if interrupted_training(out, config):
+    check_replaceable(out, RUN_KIND, "out_dir", ignore=HYDRA_FILES)  # ours, before anything in it moves
+    trained = _checkpoint_stamp(out) is not None
+    same_training = record is not None and _training_part(record["config"]) == _training_part(config)
+    if trained and same_training and record.get("state") == "training":
         overrides = [*overrides, "train.resume=true"]
         log.info("%s: its training stopped part-way: resuming from its last checkpoint", out)
-    elif reusable_checkpoint(out, config):
+    elif trained and (record is None or same_training):  # no record: left by a table run before cells
         overrides = [*overrides, "stages=[evaluate]"]  # trained by an earlier run: re-plan only
     elif (out / "checkpoints").exists():  # trained under other settings: kept aside, then retrained
+        if record is not None:
+            changed = [k for k in TRAINING_KEYS if record["config"].get(k) != config.get(k)]
+            log.info("%s: %s changed since its checkpoint was trained: retraining", out, ", ".join(changed))
         stale = out / "checkpoints.stale"
         if stale.exists():
             shutil.rmtree(stale)
         os.replace(out / "checkpoints", stale)
         log.info("%s: its earlier checkpoints moved to %s", out, stale)
     cfg = compose(overrides)
-    if "train" in cfg.stages:  # a crash from here on resumes, see interrupted_training
-        from dinowm_rl.pipeline import HYDRA_FILES, RUN_KIND
-
-        check_replaceable(out, RUN_KIND, "out_dir", ignore=HYDRA_FILES)  # never claim a folder not ours
+    if "train" in cfg.stages:  # a crash from here on resumes (state "training" above)
         out.mkdir(parents=True, exist_ok=True)
         mark_owned(out, RUN_KIND)  # the run's folder, as the recipe marks it: cell.json is ours
         write_json_atomic(out / CELL_FILE, {"config": config, "checkpoint": None, "state": "training"})
