@@ -58,8 +58,12 @@ def headline(results: dict) -> float:
 
 
 def trained_epochs(results: dict) -> int:
-    """Epochs in the training log of the checkpoint a cell planned with."""
-    return len(load_checkpoint(Path(results["checkpoint"]), mmap=True).get("epoch_log") or [])
+    """Epochs in the training log of the checkpoint a cell planned with: results.json's
+    ``sizes.trained_epochs``, or the checkpoint itself for results written before it was recorded."""
+    epochs = results["sizes"].get("trained_epochs")
+    if epochs is None:
+        epochs = len(load_checkpoint(Path(results["checkpoint"]), mmap=True).get("epoch_log") or [])
+    return epochs
 
 
 def run(models: list[str], envs: list[str], overrides: list[str] = (), finished_only: bool = False) -> list[dict]:
