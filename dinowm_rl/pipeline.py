@@ -64,6 +64,7 @@ def preflight(cfg: RunConfig) -> None:
     if eval_env is not train_env:
         eval_env.close()
     check_entry_options("encoder", encoder_factory(cfg.encoder.name), cfg.encoder_options, skip=ENCODER_COMMON)
+    check_encoder_values(cfg)
     model_entry = MODELS.get(cfg.model.name)
     options = model_options(cfg)
     if model_entry.inputs == "pixels":  # e.g. dreamerv3's conv stages must halve the frame evenly
@@ -280,6 +281,26 @@ def open_dataset(cfg: RunConfig) -> TrajectoryDataset:
             f"or choose a new data.dir and include the `generate` stage."
         )
     return dataset
+
+
+def check_encoder_values(cfg: RunConfig) -> None:
+    """The encoder's own checks of its values (``encoder.resolution``, options such as ``grid``),
+    run before any work: the encoder is built on the ``meta`` device with untrained weights, which
+    allocates nothing and reads no file. Its weights are checked when the encoder is really built."""
+    e = cfg.encoder
+    as_tuple = lambda v: tuple(v) if v is not None else None  # noqa: E731
+    quiet = logging.getLogger("dinowm_rl.encoders.weights")
+    level, quiet.level = quiet.level, logging.ERROR  # the 'untrained weights' warning is not this run's
+    try:
+        with torch.device("meta"):
+            make_encoder(e.name, resolution=e.resolution, weights="random", seed=cfg.seed,
+                         mean=as_tuple(e.mean), std=as_tuple(e.std), **cfg.encoder_options)
+    except ConfigError:
+        raise
+    except (ValueError, TypeError) as err:
+        raise ConfigError(f"encoder={e.name}: {err}") from None
+    finally:
+        quiet.level = level
 
 
 def build_encoder(cfg: RunConfig, device: torch.device | str = "cpu") -> FrozenEncoder:

@@ -35,6 +35,7 @@ from dinowm_rl.data.atomic import check_replaceable, mark_owned  # noqa: E402
 from dinowm_rl.errors import ConfigError, DinoWMError  # noqa: E402
 from dinowm_rl.evaluation.cells import run_cell  # noqa: E402
 from dinowm_rl.evaluation.tables import Column, write_tables  # noqa: E402
+from dinowm_rl.pipeline import check_encoder_values  # noqa: E402
 from dinowm_rl.runtime import reexec_with_tuned_malloc  # noqa: E402
 
 log = logging.getLogger("ablations")
@@ -81,7 +82,7 @@ def run(ablation: str, overrides: list[str] = (), histories: list[int] = (1, 2, 
         n = settings.data.n_episodes
         rows = data_scale_rows(sorted(set(sizes or [max(2, n // 4), max(2, n // 2), n])), settings.data.dir)
     for _, _, row_overrides in rows:  # every row's config is valid before the first one trains
-        validate_config(compose_config([*overrides, *row_overrides]))
+        check_encoder_values(validate_config(compose_config([*overrides, *row_overrides])))
     out = Path(settings.out_dir)
     check_replaceable(out, KIND, "out_dir")
     out.mkdir(parents=True, exist_ok=True)

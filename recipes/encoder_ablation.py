@@ -1,6 +1,6 @@
 """Encoders compared on one env: the paper's Table 2 layout (rows: encoders), plus any others.
 
-    python recipes/encoder_ablation.py env=pusht                  # quick preset: R3M, ResNet-18, DINO CLS, DINO patch
+    python recipes/encoder_ablation.py env=pusht encoder.resolution=56   # quick: R3M, ResNet-18, DINO CLS, DINO patch
     python recipes/encoder_ablation.py env=point --encoders dinov2_vits14,resnet18,timm:vit_tiny_patch16_224
     python recipes/encoder_ablation.py env=pusht preset=paper     # GPU sizes, pre-trained weights (encoder.weights=hub)
 
@@ -9,7 +9,10 @@ and nothing else changed: the same dataset (``data.dir``, generated once; one la
 encoder), training, planner, episodes (``eval.seed``) and budget. A name with its own
 ``recipes/conf/encoder/<name>.yaml`` takes that file; ``timm:<model>`` takes ``timm.yaml``; any
 other registered name keeps the default (DINOv2) file and sets ``encoder.name``. Command-line
-overrides apply to every row, after the preset (e.g. ``encoder.weights=random``).
+overrides apply to every row, after the preset (e.g. ``encoder.weights=random``). The quick
+preset's 64 px is not a multiple of DINOv2's 14 px patch, so at ``quick`` pass
+``encoder.resolution=56`` (every row then sees the same 56 px input); a value some row's encoder
+refuses fails before the first row trains.
 
 Each row is a normal run folder ``<out_dir>/<name>/`` (results.json, checkpoints/, planning.gif);
 a finished row is read back, one whose checkpoint has the same training settings is re-planned,
@@ -36,6 +39,7 @@ from dinowm_rl.encoders import encoder_factory  # noqa: E402
 from dinowm_rl.errors import DinoWMError  # noqa: E402
 from dinowm_rl.evaluation.cells import run_cell  # noqa: E402
 from dinowm_rl.evaluation.tables import Column, write_bar_chart, write_tables  # noqa: E402
+from dinowm_rl.pipeline import check_encoder_values  # noqa: E402
 from dinowm_rl.runtime import reexec_with_tuned_malloc  # noqa: E402
 from dinowm_rl.train import load_checkpoint  # noqa: E402
 
@@ -76,8 +80,9 @@ def run(overrides: list[str] = (), encoders: list[str] = tuple(PAPER_ROWS)) -> l
     if not any(o.startswith("out_dir=") for o in overrides):
         overrides.append(f"out_dir={DEFAULT_OUT}")
     settings = validate_config(compose_config(overrides))
-    for name in encoders:  # every name known before the first row trains
+    for name in encoders:  # every row's encoder and its values are valid before the first row trains
         encoder_factory(name)
+        check_encoder_values(validate_config(compose_config([*overrides, *encoder_overrides(name)])))
     out = Path(settings.out_dir)
     check_replaceable(out, KIND, "out_dir")
     out.mkdir(parents=True, exist_ok=True)

@@ -267,6 +267,13 @@ def test_config_picks_encoder_options_and_checks_them(tmp_path):
         pipeline.preflight(tiny_settings(tmp_path, "encoder=timm", "+encoder.bogus=1"))
     default_res = tiny_settings(tmp_path, "encoder=resnet18", "encoder.resolution=null")
     assert pipeline.build_encoder(default_res).info.resolution == 224  # null: the encoder's default
+    # the encoder's own value checks run in preflight, before any work, and read no weights file
+    with pytest.raises(ConfigError, match=r"encoder\.resolution'=64 must be a multiple of 14.*56 or 70"):
+        pipeline.preflight(tiny_settings(tmp_path, "encoder=dinov2_vits14", "encoder.resolution=64",
+                                         f"encoder.weights={tmp_path}/missing.pth"))
+    with pytest.raises(ConfigError, match=r"encoder\.grid"):
+        pipeline.preflight(tiny_settings(tmp_path, "encoder=resnet18", "encoder.resolution=32", "encoder.grid=9"))
+    pipeline.preflight(tiny_settings(tmp_path, "encoder.name=dinov2_vitg14", "encoder.resolution=28"))  # meta: no 1B weights
 
 
 # -- the ablation recipe, end to end: two 1-token encoders (R3M, ResNet-18) ----------------------
@@ -277,6 +284,9 @@ def test_encoder_ablation_end_to_end(tmp_path):
     out = tmp_path / "ablation"
     overrides = [*TINY, "env=point", f"out_dir={out}", f"data.dir={tmp_path}/data", "data.n_episodes=4", "data.steps=20",
                  "eval.n_episodes=1", "eval.parallel=1", "eval.video_episodes=0"]
+    with pytest.raises(ConfigError, match=r"dino_cls"):  # a row's encoder refuses 32 px: nothing runs
+        load_recipe("encoder_ablation").run([*overrides, "encoder.resolution=32"], encoders=["r3m", "dino_cls"])
+    assert not out.exists() and not (tmp_path / "data").exists()
     table = load_recipe("encoder_ablation").run(overrides, encoders=["r3m", "resnet18"])
     assert [r["encoder"] for r in table] == ["r3m", "resnet18"]
     assert [(r["feature"], r["tokens"], r["emb_dim"]) for r in table] == [("pooled", 1, 512)] * 2
