@@ -122,6 +122,9 @@ def write_ablation(out: Path, ablation: str, table: list[dict], settings) -> Non
     head = (f"Ablation {ablation} on {settings.env.name}, preset {settings.preset.name}, {ev.n_episodes} episodes "
             f"(eval.seed={ev.seed}), budget {ev.budget} env steps, planner {settings.planner['name']}; "
             f"Wilson 95 % intervals.\n"
+            + ("With H = 1 the window holds one frame, so the mask hides nothing: both H = 1 rows train the "
+               "same model. Without the mask, teacher-forced training sees the frames it predicts, so its val "
+               "loss is not comparable with the masked rows'.\n" if ablation == "mask" else "")
             + ("LPIPS: not computed (its backbone weights are unavailable offline).\n" if ablation == "data_scale" else "")
             + ("val loss: world model plus decoder (what each row optimised).\n" if ablation == "decoder_loss" else "")
             + (f"Oracle (CEM in the simulator, uses simulator state): {oracle:.2f}.\n\n" if oracle is not None else "\n"))

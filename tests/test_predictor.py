@@ -86,6 +86,18 @@ def test_causal_mask_off_lets_every_frame_see_the_whole_window_and_refuses_prefi
         net.forward_shared_prefix(x[:, :1], x[:, None, 1:])
 
 
+def test_with_one_frame_the_causal_mask_changes_nothing():
+    """The mask ablation's H = 1 rows train the same model (its table says so)."""
+    def net(causal):
+        torch.manual_seed(0)
+        return CausalFramePredictor(dim=16, num_patches=4, num_frames=1, depth=2, heads=2, dim_head=8, mlp_dim=32,
+                                    causal=causal).eval()
+    masked, unmasked = net(True), net(False)
+    assert bool(masked.mask.all())  # one frame: every patch already sees every patch of it
+    x = torch.randn(2, 1, 4, 16)
+    torch.testing.assert_close(masked(x), unmasked(x), rtol=0, atol=0)
+
+
 def test_a_model_env_without_the_causal_mask_plans_without_prefix_sharing():
     from dinowm_rl import DinoWMEnv, WorldModelConfig
     from torchrl.modules import CEMPlanner
