@@ -19,7 +19,8 @@ runs, torch.cuda.max_memory_allocated on CUDA) and ``reference_peak_memory_bytes
 ``--with-decoder`` also ``joint_samples_per_s`` and ``joint_decoder_cost`` (the extra time of our
 step with ``decoder.joint=true``, as a fraction). The default
 is the paper's size (224 px frames, encoder input 196 px = 196 patches, depth 6, 16 heads x 64,
-MLP 2048, H = 3); ``--size quick`` is the quick preset's (64 px frames, 84 px = 36 patches).
+MLP 2048, H = 3); ``--size quick`` is the quick preset's (64 px frames, ResNet-18 at 64 px = one
+token of 512, depth 2); ``--size quick_dinov2`` the earlier quick preset's (84 px = 36 DINOv2 patches).
 
     python benchmarks/train_speed.py                         # paper size, CPU, fp32
     python benchmarks/train_speed.py --size quick --steps 20
@@ -46,14 +47,20 @@ from plan_speed import peak_memory_bytes, sync  # noqa: E402
 
 #: model and frame sizes of the two presets (the paper's: REFERENCE.md section 4; quick: preset/quick.yaml)
 SIZES = {
-    "paper": {"resolution": 196, "frame": 224, "depth": 6, "heads": 16, "dim_head": 64, "mlp_dim": 2048, "history": 3},
-    "quick": {"resolution": 84, "frame": 64, "depth": 2, "heads": 4, "dim_head": 32, "mlp_dim": 256, "history": 3},
+    "paper": {"encoder": "dinov2_vits14", "resolution": 196, "frame": 224, "depth": 6, "heads": 16, "dim_head": 64,
+              "mlp_dim": 2048, "history": 3},
+    "quick": {"encoder": "resnet18", "resolution": 64, "frame": 64, "depth": 2, "heads": 4, "dim_head": 32,
+              "mlp_dim": 256, "history": 3},
+    # the quick preset before it moved to ResNet-18 (docs/evaluation.md section 7c): 36 DINOv2 patches
+    "quick_dinov2": {"encoder": "dinov2_vits14", "resolution": 84, "frame": 64, "depth": 2, "heads": 4, "dim_head": 32,
+                     "mlp_dim": 256, "history": 3},
 }
 
 
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--size", choices=sorted(SIZES), default="paper")
+    p.add_argument("--encoder", help="registered encoder name (default: the size's)")
     p.add_argument("--resolution", type=int, help="encoder input side (default: the size's)")
     p.add_argument("--frame", type=int, help="rendered frame side the decoder reconstructs (default: the size's)")
     for name in ("depth", "heads", "dim-head", "mlp-dim", "history"):
@@ -72,7 +79,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def resolved(args) -> dict:
     size = dict(SIZES[args.size])
-    for key in ("resolution", "frame", "depth", "heads", "dim_head", "mlp_dim", "history"):
+    for key in ("encoder", "resolution", "frame", "depth", "heads", "dim_head", "mlp_dim", "history"):
         if getattr(args, key) is not None:
             size[key] = getattr(args, key)
     return size
@@ -99,7 +106,7 @@ def main(argv: list[str] | None = None) -> dict:
     device = torch.device(args.device)
     size = resolved(args)
     torch.manual_seed(0)
-    encoder = make_encoder("dinov2_vits14", resolution=size["resolution"], weights="random").to(device).eval()
+    encoder = make_encoder(size["encoder"], resolution=size["resolution"], weights="random").to(device).eval()
     h, b, p, e = size["history"], args.batch, encoder.num_patches, encoder.emb_dim
     cfg = WorldModelConfig(emb_dim=e, num_patches=p, history=h, action_dim=10, proprio_dim=4, depth=size["depth"],
                            heads=size["heads"], dim_head=size["dim_head"], mlp_dim=size["mlp_dim"])

@@ -129,7 +129,7 @@ def test_train_speed_prints_json(capsys):
     for key in ("samples_per_s", "reference_samples_per_s", "speedup_vs_reference", "peak_memory_bytes",
                 "reference_peak_memory_bytes"):
         assert out[key] > 0, key
-    assert out["patches"] == 4 and out["size"] == "quick"
+    assert out["patches"] == 1 and out["size"] == "quick" and out["encoder"] == "resnet18"  # the preset's encoder
     assert out["speedup_vs_reference"] == out["reference_seconds_per_step"] / out["seconds_per_step"]
 
 
