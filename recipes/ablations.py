@@ -120,8 +120,9 @@ def write_ablation(out: Path, ablation: str, table: list[dict], settings) -> Non
                Column("do nothing", "do_nothing_success_rate", "{:.2f}"), Column("val loss", "final_val_loss", "{:.4f}")]
     oracle = table[0]["oracle_success_rate"] if table else None
     head = (f"Ablation {ablation} on {settings.env.name}, preset {settings.preset.name}, {ev.n_episodes} episodes "
-            f"(eval.seed={ev.seed}), budget {ev.budget} env steps, planner {settings.planner['name']}; "
-            f"Wilson 95 % intervals.\n"
+            f"(eval.seed={ev.seed}), budget {ev.budget} env steps, planner {settings.planner['name']}"
+            + ("; " if ablation == "mask" else f", history H = {settings.model.history}; ")
+            + "Wilson 95 % intervals.\n"
             + ("With H = 1 the window holds one frame, so the mask hides nothing: both H = 1 rows train the "
                "same model. Without the mask, teacher-forced training sees the frames it predicts, so its val "
                "loss is not comparable with the masked rows'.\n" if ablation == "mask" else "")
