@@ -101,11 +101,17 @@ def run(overrides: list[str] = (), encoders: list[str] = tuple(PAPER_ROWS)) -> l
             "encoder": name, "paper_row": label, "feature": trained_on.get("feature"),
             "tokens": trained_on.get("tokens", results["sizes"]["patches"]), "emb_dim": trained_on.get("emb_dim"),
             "weights": results["encoder_weights"], "pretrained": results["encoder_pretrained"],
-            "success_rate": results["success_rate"], "random_success_rate": results["random_success_rate"],
+            "success_rate": results["success_rate"],
+            "ci95_low": (results.get("success_rate_ci95") or [None, None])[0],
+            "ci95_high": (results.get("success_rate_ci95") or [None, None])[1],
+            "random_success_rate": results["random_success_rate"],
             "do_nothing_success_rate": results["do_nothing_success_rate"],
             "oracle_success_rate": results["oracle_success_rate"] if i == 0 else None,
             "paper_pusht_success_rate": paper, "n_episodes": results["n_episodes"],
             "final_val_loss": results["final_val_loss"], "out_dir": str(row_out),
+            "encode_s": (results.get("timings") or {}).get("encode_s"),
+            "train_s": (results.get("timings") or {}).get("train_s"),
+            "evaluate_s": (results.get("timings") or {}).get("evaluate_s"),
         })
     write_ablation(out, table, settings)
     return table
@@ -113,11 +119,14 @@ def run(overrides: list[str] = (), encoders: list[str] = tuple(PAPER_ROWS)) -> l
 
 COLUMNS = [Column("encoder", "encoder"), Column("paper row", "paper_row"), Column("feature", "feature"),
            Column("tokens N", "tokens"), Column("width E", "emb_dim"), Column("weights", "weights"),
-           Column("success", "success_rate", "{:.2f}"), Column("random actions", "random_success_rate", "{:.2f}"),
-           Column("do nothing", "do_nothing_success_rate", "{:.2f}")]
+           Column("success", "success_rate", "{:.2f}"), Column("95 % low", "ci95_low", "{:.2f}"),
+           Column("95 % high", "ci95_high", "{:.2f}"), Column("episodes", "n_episodes"),
+           Column("random actions", "random_success_rate", "{:.2f}"),
+           Column("do nothing", "do_nothing_success_rate", "{:.2f}"), Column("encode s", "encode_s", "{:.0f}"),
+           Column("train s", "train_s", "{:.0f}"), Column("evaluate s", "evaluate_s", "{:.0f}")]
 CSV_KEYS = ["encoder", "paper_row", "feature", "tokens", "emb_dim", "weights", "pretrained", "success_rate",
-            "random_success_rate", "do_nothing_success_rate", "oracle_success_rate", "paper_pusht_success_rate",
-            "n_episodes", "final_val_loss"]
+            "ci95_low", "ci95_high", "random_success_rate", "do_nothing_success_rate", "oracle_success_rate", "paper_pusht_success_rate",
+            "n_episodes", "final_val_loss", "encode_s", "train_s", "evaluate_s"]
 
 
 def write_ablation(out: Path, table: list[dict], settings) -> None:
@@ -126,7 +135,8 @@ def write_ablation(out: Path, table: list[dict], settings) -> None:
     oracle = table[0]["oracle_success_rate"] if table else None
     untrained = [r["encoder"] for r in table if not r["pretrained"]]
     head = (f"Encoders on {env}, preset {settings.preset.name}, {ev.n_episodes} episodes (eval.seed={ev.seed}), "
-            f"budget {ev.budget} env steps, planner {settings.planner['name']}.\n"
+            f"budget {ev.budget} env steps, planner {settings.planner['name']}; Wilson 95 % intervals; "
+            "times in seconds (a reused latent cache encodes nothing).\n"
             + (f"UNTRAINED (random) encoder weights: {', '.join(untrained)}; these rows are not the paper's "
                f"pre-trained encoders.\n" if untrained else "")
             + "Random actions and doing nothing do not use the encoder (same episodes in every row). "

@@ -294,6 +294,8 @@ def test_encoder_ablation_end_to_end(tmp_path):
     assert table[1]["oracle_success_rate"] is None and all(r["weights"] == "random:seed=0" for r in table)
     md = (out / "encoder_ablation.md").read_text()
     assert "| R3M |" in md and "| ResNet |" in md and "UNTRAINED" in md and "random actions" in md
+    assert "Wilson 95 % intervals" in md and all(r["ci95_low"] <= r["success_rate"] <= r["ci95_high"]
+                                                and r["n_episodes"] == 1 and r["train_s"] > 0 for r in table)
     assert (out / "encoder_ablation.csv").read_text().startswith("encoder,paper_row,feature,tokens,emb_dim")
     assert len(json.loads((out / "encoder_ablation.json").read_text())["rows"]) == 2
     assert (out / "encoder_ablation.png").stat().st_size > 0
