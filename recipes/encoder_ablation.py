@@ -139,6 +139,8 @@ def write_ablation(out: Path, table: list[dict], settings) -> None:
             "times in seconds (a reused latent cache encodes nothing).\n"
             + (f"UNTRAINED (random) encoder weights: {', '.join(untrained)}; these rows are not the paper's "
                f"pre-trained encoders.\n" if untrained else "")
+            + ("R3M and ResNet-18 share one architecture: untrained from the same seed they are the same network "
+               "(identical latents), so their rows agree.\n" if {"r3m", "resnet18"} <= set(untrained) else "")
             + "Random actions and doing nothing do not use the encoder (same episodes in every row). "
             + (f"Oracle (CEM in the simulator, uses simulator state): {oracle:.2f}.\n\n" if oracle is not None else "\n\n"))
     columns = COLUMNS + ([Column("paper (PushT)", "paper_pusht_success_rate", "{:.2f}")] if env == "pusht" else [])

@@ -72,6 +72,16 @@ def test_float_input_in_zero_one_gives_the_same_tokens_as_uint8(name):
         enc(FRAMES.long())
 
 
+def test_untrained_r3m_and_resnet18_from_one_seed_are_the_same_network():
+    """What the encoder ablation's table says of its random-weight R3M and ResNet-18 rows."""
+    imagenet = dict(mean=(0.485, 0.456, 0.406), std=(0.229, 0.224, 0.225))  # resnet18.yaml; R3M's own
+    r3m = make_encoder("r3m", resolution=32, weights="random", seed=3)
+    resnet = make_encoder("resnet18", resolution=32, weights="random", seed=3, **imagenet)
+    assert torch.equal(r3m(FRAMES), resnet(FRAMES))
+    assert not torch.equal(resnet(FRAMES), make_encoder("resnet18", resolution=32, weights="random", seed=4,
+                                                        **imagenet)(FRAMES))
+
+
 def test_cls_token_is_the_final_norm_cls_of_the_same_model():
     patch, cls = built("dinov2_vits14"), built("dino_cls")  # same architecture and seed: same weights
     tokens = patch.vit.forward_features(patch.preprocess(FRAMES))
@@ -294,6 +304,7 @@ def test_encoder_ablation_end_to_end(tmp_path):
     assert table[1]["oracle_success_rate"] is None and all(r["weights"] == "random:seed=0" for r in table)
     md = (out / "encoder_ablation.md").read_text()
     assert "| R3M |" in md and "| ResNet |" in md and "UNTRAINED" in md and "random actions" in md
+    assert "untrained from the same seed they are the same network" in md
     assert "Wilson 95 % intervals" in md and all(r["ci95_low"] <= r["success_rate"] <= r["ci95_high"]
                                                 and r["n_episodes"] == 1 and r["train_s"] > 0 for r in table)
     assert (out / "encoder_ablation.csv").read_text().startswith("encoder,paper_row,feature,tokens,emb_dim")
