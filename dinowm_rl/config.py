@@ -145,6 +145,9 @@ class EvalConfig(Checked):
     parallel_envs: bool = False  # real envs in one process each (torchrl ParallelEnv) instead of SerialEnv
     video_episodes: int = field(default=4, metadata=NON_NEGATIVE)  # episodes shown in planning.gif
     random_baseline: bool = True  # also run random action tokens on the same episodes
+    # also re-plan every episode with the planning cost's proprio term off (env.alpha=0): how much of the
+    # success the encoder's latents carry (`visual_only_success_rate`)
+    visual_only: bool = False
     precision: str = field(default="auto", metadata=one_of("auto", "fp32", "bf16"))  # world-model arithmetic while
     # planning; auto: bf16 where the hardware runs it natively (CUDA, CPUs with avx512_bf16 or AMX), else fp32
     mode: str = field(default="mpc", metadata=one_of("mpc", "open_loop"))  # replan every actions_per_plan tokens,

@@ -13,6 +13,7 @@ Each stage does its own work and reads what earlier runs left on disk, checked:
 """
 from __future__ import annotations
 
+import dataclasses
 import logging
 import sys
 import time
@@ -131,6 +132,12 @@ def evaluate(settings: RunConfig, encoder, device, out: Path, dataset=None, worl
     ev, probe, episodes, payload, dataset = settings.eval, setup.probe, setup.episodes, setup.payload, setup.dataset
     with_decoder = settings.decoder.name != "none"
     planned = setup.run_planner(record=ev.video_episodes, imagine=with_decoder)
+    visual_only = {"success_rate": None, "episodes": []}
+    if ev.visual_only and settings.env.alpha > 0 and not setup.uses_simulator_state:
+        # the same checkpoint, episodes and planner, with env.alpha=0: the latents' share of the success
+        no_proprio = dataclasses.replace(settings, env=dataclasses.replace(settings.env, alpha=0.0))
+        visual_env = pipeline.make_model_env(payload, setup.model, encoder, probe, no_proprio, device)
+        visual_only = setup.run(setup.planner_in(visual_env), "plan, visual cost only (env.alpha=0)", visual_env)
     oracle = {"success_rate": float("nan"), "episodes": []}
     # eval.oracle_episodes > 0: the simulator oracle (the costliest row on CPU) on the first N episodes only
     oracle_on = episodes[: ev.oracle_episodes] if ev.oracle_episodes else episodes
@@ -167,6 +174,10 @@ def evaluate(settings: RunConfig, encoder, device, out: Path, dataset=None, worl
         "random_success_rate": random["success_rate"],
         "do_nothing_success_rate": start["success_rate"],
         "oracle_success_rate": oracle["success_rate"],  # CEM in the real simulator: uses simulator state
+        # eval.visual_only: the same planner with the cost's proprio term off (null when not run)
+        "visual_only_success_rate": visual_only["success_rate"],
+        "visual_only_success_rate_ci95": visual_only.get("success_rate_ci95"),
+        "visual_only_episodes": visual_only["episodes"],
         # Wilson 95 % intervals of the success rates over these episodes
         "success_rate_ci95": planned.get("success_rate_ci95"),
         "random_success_rate_ci95": random.get("success_rate_ci95"),

@@ -106,6 +106,7 @@ def run(overrides: list[str] = (), encoders: list[str] = tuple(PAPER_ROWS)) -> l
             "ci95_high": (results.get("success_rate_ci95") or [None, None])[1],
             "random_success_rate": results["random_success_rate"],
             "do_nothing_success_rate": results["do_nothing_success_rate"],
+            "visual_only_success_rate": results.get("visual_only_success_rate"),  # eval.visual_only=true
             "oracle_success_rate": results["oracle_success_rate"] if i == 0 else None,
             "paper_pusht_success_rate": paper, "n_episodes": results["n_episodes"],
             "final_val_loss": results["final_val_loss"], "out_dir": str(row_out),
@@ -125,8 +126,8 @@ COLUMNS = [Column("encoder", "encoder"), Column("paper row", "paper_row"), Colum
            Column("do nothing", "do_nothing_success_rate", "{:.2f}"), Column("encode s", "encode_s", "{:.0f}"),
            Column("train s", "train_s", "{:.0f}"), Column("evaluate s", "evaluate_s", "{:.0f}")]
 CSV_KEYS = ["encoder", "paper_row", "feature", "tokens", "emb_dim", "weights", "pretrained", "success_rate",
-            "ci95_low", "ci95_high", "random_success_rate", "do_nothing_success_rate", "oracle_success_rate", "paper_pusht_success_rate",
-            "n_episodes", "final_val_loss", "encode_s", "train_s", "evaluate_s"]
+            "ci95_low", "ci95_high", "random_success_rate", "do_nothing_success_rate", "visual_only_success_rate",
+            "oracle_success_rate", "paper_pusht_success_rate", "n_episodes", "final_val_loss", "encode_s", "train_s", "evaluate_s"]
 
 
 def write_ablation(out: Path, table: list[dict], settings) -> None:
@@ -143,7 +144,10 @@ def write_ablation(out: Path, table: list[dict], settings) -> None:
                "(identical latents), so their rows agree.\n" if {"r3m", "resnet18"} <= set(untrained) else "")
             + "Random actions and doing nothing do not use the encoder (same episodes in every row). "
             + (f"Oracle (CEM in the simulator, uses simulator state): {oracle:.2f}.\n\n" if oracle is not None else "\n\n"))
-    columns = COLUMNS + ([Column("paper (PushT)", "paper_pusht_success_rate", "{:.2f}")] if env == "pusht" else [])
+    columns = (COLUMNS
+               + ([Column("visual cost only", "visual_only_success_rate", "{:.2f}")]
+                  if any(r.get("visual_only_success_rate") is not None for r in table) else [])
+               + ([Column("paper (PushT)", "paper_pusht_success_rate", "{:.2f}")] if env == "pusht" else []))
     meta = {"env": env, "preset": settings.preset.name, "preset_note": settings.preset.note,
             "n_episodes": ev.n_episodes, "eval_seed": ev.seed, "budget": ev.budget, "planner": dict(settings.planner)}
     paths = write_tables(out, KIND, head, columns, table, csv_keys=CSV_KEYS, meta=meta)

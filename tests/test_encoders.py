@@ -297,14 +297,15 @@ def test_encoder_ablation_end_to_end(tmp_path):
     with pytest.raises(ConfigError, match=r"dino_cls"):  # a row's encoder refuses 32 px: nothing runs
         load_recipe("encoder_ablation").run([*overrides, "encoder.resolution=32"], encoders=["r3m", "dino_cls"])
     assert not out.exists() and not (tmp_path / "data").exists()
-    table = load_recipe("encoder_ablation").run(overrides, encoders=["r3m", "resnet18"])
+    table = load_recipe("encoder_ablation").run([*overrides, "eval.visual_only=true"], encoders=["r3m", "resnet18"])
     assert [r["encoder"] for r in table] == ["r3m", "resnet18"]
     assert [(r["feature"], r["tokens"], r["emb_dim"]) for r in table] == [("pooled", 1, 512)] * 2
     assert table[0]["random_success_rate"] == table[1]["random_success_rate"]  # the encoder plays no part
     assert table[1]["oracle_success_rate"] is None and all(r["weights"] == "random:seed=0" for r in table)
     md = (out / "encoder_ablation.md").read_text()
     assert "| R3M |" in md and "| ResNet |" in md and "UNTRAINED" in md and "random actions" in md
-    assert "untrained from the same seed they are the same network" in md
+    assert "untrained from the same seed they are the same network" in md and "| visual cost only |" in md
+    assert all(0 <= r["visual_only_success_rate"] <= 1 for r in table)
     assert "Wilson 95 % intervals" in md and all(r["ci95_low"] <= r["success_rate"] <= r["ci95_high"]
                                                 and r["n_episodes"] == 1 and r["train_s"] > 0 for r in table)
     assert (out / "encoder_ablation.csv").read_text().startswith("encoder,paper_row,feature,tokens,emb_dim")

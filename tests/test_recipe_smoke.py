@@ -44,6 +44,21 @@ def test_end_to_end_smoke_and_same_seed_same_results(tmp_path):
     assert again["random_episodes"] == results["random_episodes"]
 
 
+def test_visual_only_replans_the_same_episodes_as_a_run_with_alpha_zero(tmp_path):
+    recipe = _recipe()
+    fast = ["eval.oracle=false", "eval.random_baseline=false", "eval.video_episodes=0", "env.alpha=1"]
+    results = recipe.run(tiny_config(tmp_path, *fast, "eval.visual_only=true"))
+    assert results["visual_only_success_rate"] is not None and len(results["visual_only_episodes"]) == 2
+    # the same checkpoint re-planned with env.alpha=0 is exactly the visual-only row
+    no_proprio = recipe.run(tiny_config(tmp_path, *fast, "stages=[evaluate]", "env.alpha=0",
+                                        f"out_dir={tmp_path}/alpha0",
+                                        f"eval.checkpoint={tmp_path}/run/checkpoints/last.pt"))
+    assert no_proprio["episodes"] == results["visual_only_episodes"]
+    assert no_proprio["visual_only_success_rate"] is None  # off by default
+    final = lambda episodes: [e["pos_dist"] for e in episodes]  # noqa: E731
+    assert final(results["episodes"]) != final(results["visual_only_episodes"])  # without proprio it planned otherwise
+
+
 def test_executing_several_actions_per_plan(tmp_path):
     results = _recipe().run(tiny_config(tmp_path, "planner=cem_plan", "eval.actions_per_plan=2", "eval.random_baseline=false",
                                         "eval.video_episodes=0", "planner.warm_start=true"))
