@@ -100,6 +100,7 @@ def run(ablation: str, overrides: list[str] = (), histories: list[int] = (1, 2, 
         table.append({"row": name, **values, "success_rate": r["success_rate"], "ci95_low": ci[0], "ci95_high": ci[1],
                       "n_episodes": r["n_episodes"], "random_success_rate": r["random_success_rate"],
                       "do_nothing_success_rate": r["do_nothing_success_rate"],
+                      "visual_only_success_rate": r.get("visual_only_success_rate"),  # eval.visual_only=true
                       "oracle_success_rate": r["oracle_success_rate"] if i == 0 else None,
                       "ssim": image.get("ssim"), "psnr": image.get("psnr"), "lpips": image.get("lpips"),
                       "final_val_loss": r["final_val_loss"], "out_dir": str(row_out)})
@@ -118,6 +119,9 @@ def write_ablation(out: Path, ablation: str, table: list[dict], settings) -> Non
                Column("95 % low", "ci95_low", "{:.2f}"), Column("95 % high", "ci95_high", "{:.2f}"),
                Column("episodes", "n_episodes"), Column("random", "random_success_rate", "{:.2f}"),
                Column("do nothing", "do_nothing_success_rate", "{:.2f}"), Column("val loss", "final_val_loss", "{:.4f}")]
+    if any(r.get("visual_only_success_rate") is not None for r in table):
+        columns.insert(columns.index(next(c for c in columns if c.key == "random_success_rate")),
+                       Column("visual cost only", "visual_only_success_rate", "{:.2f}"))
     oracle = table[0]["oracle_success_rate"] if table else None
     head = (f"Ablation {ablation} on {settings.env.name}, preset {settings.preset.name}, {ev.n_episodes} episodes "
             f"(eval.seed={ev.seed}), budget {ev.budget} env steps, planner {settings.planner['name']}"

@@ -9,11 +9,13 @@ FAST = [*TINY, "env=point", "eval.random_baseline=false", "eval.video_episodes=0
 
 def test_mask_ablation_writes_a_row_per_mask_and_history(tmp_path):
     ablations = load_recipe("ablations")
-    rows = ablations.run("mask", [*FAST, f"out_dir={tmp_path}/abl", f"data.dir={tmp_path}/data"], histories=[2])
+    rows = ablations.run("mask", [*FAST, f"out_dir={tmp_path}/abl", f"data.dir={tmp_path}/data", "eval.visual_only=true"],
+                         histories=[2])
     assert [r["row"] for r in rows] == ["mask-H2", "no-mask-H2"]
     assert [r["causal_mask"] for r in rows] == [True, False] and [r["history"] for r in rows] == [2, 2]
     table = (tmp_path / "abl" / "ablation_mask.md").read_text()
     assert "| no-mask-H2 | False | 2 |" in table and "Wilson 95 % intervals" in table
+    assert "| visual cost only |" in table and all(0 <= r["visual_only_success_rate"] <= 1 for r in rows)
     written = json.loads((tmp_path / "abl" / "ablation_mask.json").read_text())
     assert all(r["n_episodes"] == 2 and r["ci95_low"] <= r["success_rate"] <= r["ci95_high"] for r in written["rows"])
     # the no-mask rows really trained without the mask
