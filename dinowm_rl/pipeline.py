@@ -287,29 +287,30 @@ def check_encoder_values(cfg: RunConfig) -> None:
     """The encoder's own checks of its values (``encoder.resolution``, options such as ``grid``),
     run before any work: the encoder is built on the ``meta`` device with untrained weights, which
     allocates nothing and reads no file. Its weights are checked when the encoder is really built."""
-    e = cfg.encoder
-    as_tuple = lambda v: tuple(v) if v is not None else None  # noqa: E731
     quiet = logging.getLogger("dinowm_rl.encoders.weights")
     level, quiet.level = quiet.level, logging.ERROR  # the 'untrained weights' warning is not this run's
     try:
         with torch.device("meta"):
-            make_encoder(e.name, resolution=e.resolution, weights="random", seed=cfg.seed,
-                         mean=as_tuple(e.mean), std=as_tuple(e.std), **cfg.encoder_options)
+            _configured_encoder(cfg, weights="random")
     except ConfigError:
         raise
     except (ValueError, TypeError) as err:
-        raise ConfigError(f"encoder={e.name}: {err}") from None
+        raise ConfigError(f"encoder={cfg.encoder.name}: {err}") from None
     finally:
         quiet.level = level
 
 
 def build_encoder(cfg: RunConfig, device: torch.device | str = "cpu") -> FrozenEncoder:
     """The configured frozen encoder; unset (null) resolution, mean and std take the encoder's own."""
+    return _configured_encoder(cfg, weights=str(cfg.encoder.weights)).to(device)
+
+
+def _configured_encoder(cfg: RunConfig, weights: str) -> FrozenEncoder:
+    """``make_encoder`` with the config's encoder name, resolution, normalisation and options."""
     e = cfg.encoder
     as_tuple = lambda v: tuple(v) if v is not None else None  # noqa: E731
-    encoder = make_encoder(e.name, resolution=e.resolution, weights=str(e.weights), seed=cfg.seed,
-                           mean=as_tuple(e.mean), std=as_tuple(e.std), **cfg.encoder_options)
-    return encoder.to(device)
+    return make_encoder(e.name, resolution=e.resolution, weights=weights, seed=cfg.seed,
+                        mean=as_tuple(e.mean), std=as_tuple(e.std), **cfg.encoder_options)
 
 
 def encode(cfg: RunConfig, dataset: TrajectoryDataset, encoder: FrozenEncoder, world: World | None = None):

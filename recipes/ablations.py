@@ -34,7 +34,7 @@ from dinowm_rl.config import validate_config  # noqa: E402
 from dinowm_rl.data.atomic import check_replaceable, mark_owned  # noqa: E402
 from dinowm_rl.errors import ConfigError, DinoWMError  # noqa: E402
 from dinowm_rl.evaluation.cells import run_cell  # noqa: E402
-from dinowm_rl.evaluation.tables import Column, write_tables  # noqa: E402
+from dinowm_rl.evaluation.tables import VISUAL_ONLY, Column, columns_with_values, write_tables  # noqa: E402
 from dinowm_rl.pipeline import check_encoder_values  # noqa: E402
 from dinowm_rl.runtime import reexec_with_tuned_malloc  # noqa: E402
 
@@ -117,11 +117,9 @@ def write_ablation(out: Path, ablation: str, table: list[dict], settings) -> Non
                              Column("SSIM", "ssim", "{:.3f}"), Column("PSNR (dB)", "psnr", "{:.1f}")]}[ablation]
     columns = [Column("row", "row"), *keys, Column("success", "success_rate", "{:.2f}"),
                Column("95 % low", "ci95_low", "{:.2f}"), Column("95 % high", "ci95_high", "{:.2f}"),
-               Column("episodes", "n_episodes"), Column("random", "random_success_rate", "{:.2f}"),
+               Column("episodes", "n_episodes"), *columns_with_values(table, VISUAL_ONLY),
+               Column("random", "random_success_rate", "{:.2f}"),
                Column("do nothing", "do_nothing_success_rate", "{:.2f}"), Column("val loss", "final_val_loss", "{:.4f}")]
-    if any(r.get("visual_only_success_rate") is not None for r in table):
-        columns.insert(columns.index(next(c for c in columns if c.key == "random_success_rate")),
-                       Column("visual cost only", "visual_only_success_rate", "{:.2f}"))
     oracle = table[0]["oracle_success_rate"] if table else None
     head = (f"Ablation {ablation} on {settings.env.name}, preset {settings.preset.name}, {ev.n_episodes} episodes "
             f"(eval.seed={ev.seed}), budget {ev.budget} env steps, planner {settings.planner['name']}"

@@ -38,7 +38,7 @@ from dinowm_rl.data.atomic import check_replaceable, mark_owned  # noqa: E402
 from dinowm_rl.encoders import encoder_factory  # noqa: E402
 from dinowm_rl.errors import DinoWMError  # noqa: E402
 from dinowm_rl.evaluation.cells import run_cell  # noqa: E402
-from dinowm_rl.evaluation.tables import Column, write_bar_chart, write_tables  # noqa: E402
+from dinowm_rl.evaluation.tables import VISUAL_ONLY, Column, columns_with_values, write_bar_chart, write_tables  # noqa: E402
 from dinowm_rl.pipeline import check_encoder_values  # noqa: E402
 from dinowm_rl.runtime import reexec_with_tuned_malloc  # noqa: E402
 from dinowm_rl.train import load_checkpoint  # noqa: E402
@@ -97,22 +97,20 @@ def run(overrides: list[str] = (), encoders: list[str] = tuple(PAPER_ROWS)) -> l
         results = run_cell(run_recipe, compose_config, row, row_out)
         trained_on = load_checkpoint(Path(results["checkpoint"]), mmap=True).get("encoder", {})
         label, paper = PAPER_ROWS.get(name, (None, None))
+        ci, timings = results.get("success_rate_ci95") or [None, None], results.get("timings") or {}
         table.append({
             "encoder": name, "paper_row": label, "feature": trained_on.get("feature"),
             "tokens": trained_on.get("tokens", results["sizes"]["patches"]), "emb_dim": trained_on.get("emb_dim"),
             "weights": results["encoder_weights"], "pretrained": results["encoder_pretrained"],
             "success_rate": results["success_rate"],
-            "ci95_low": (results.get("success_rate_ci95") or [None, None])[0],
-            "ci95_high": (results.get("success_rate_ci95") or [None, None])[1],
+            "ci95_low": ci[0], "ci95_high": ci[1],
             "random_success_rate": results["random_success_rate"],
             "do_nothing_success_rate": results["do_nothing_success_rate"],
             "visual_only_success_rate": results.get("visual_only_success_rate"),  # eval.visual_only=true
             "oracle_success_rate": results["oracle_success_rate"] if i == 0 else None,
             "paper_pusht_success_rate": paper, "n_episodes": results["n_episodes"],
             "final_val_loss": results["final_val_loss"], "out_dir": str(row_out),
-            "encode_s": (results.get("timings") or {}).get("encode_s"),
-            "train_s": (results.get("timings") or {}).get("train_s"),
-            "evaluate_s": (results.get("timings") or {}).get("evaluate_s"),
+            **{key: timings.get(key) for key in ("encode_s", "train_s", "evaluate_s")},
         })
     write_ablation(out, table, settings)
     return table
@@ -144,9 +142,7 @@ def write_ablation(out: Path, table: list[dict], settings) -> None:
                "(identical latents), so their rows agree.\n" if {"r3m", "resnet18"} <= set(untrained) else "")
             + "Random actions and doing nothing do not use the encoder (same episodes in every row). "
             + (f"Oracle (CEM in the simulator, uses simulator state): {oracle:.2f}.\n\n" if oracle is not None else "\n\n"))
-    columns = (COLUMNS
-               + ([Column("visual cost only", "visual_only_success_rate", "{:.2f}")]
-                  if any(r.get("visual_only_success_rate") is not None for r in table) else [])
+    columns = (COLUMNS + columns_with_values(table, VISUAL_ONLY)
                + ([Column("paper (PushT)", "paper_pusht_success_rate", "{:.2f}")] if env == "pusht" else []))
     meta = {"env": env, "preset": settings.preset.name, "preset_note": settings.preset.note,
             "n_episodes": ev.n_episodes, "eval_seed": ev.seed, "budget": ev.budget, "planner": dict(settings.planner)}

@@ -42,6 +42,15 @@ class Column:
         return self.fmt.format(value)
 
 
+#: ``eval.visual_only=true``: the planner's success with the cost's proprio term off
+VISUAL_ONLY = Column("visual cost only", "visual_only_success_rate", "{:.2f}")
+
+
+def columns_with_values(rows: list[dict], *columns: Column) -> list[Column]:
+    """Those of ``columns`` that some row has a value for (optional measurements, e.g. :data:`VISUAL_ONLY`)."""
+    return [c for c in columns if any(r.get(c.key) is not None for r in rows)]
+
+
 def markdown_table(columns: list[Column], rows: list[dict]) -> str:
     """``| a | b |`` lines with a header and separator, one line per row."""
     lines = ["| " + " | ".join(c.header for c in columns) + " |", "| " + " | ".join("---" for _ in columns) + " |"]
