@@ -339,15 +339,17 @@ def open_latents(cfg: RunConfig, dataset: TrajectoryDataset, encoder: FrozenEnco
 
 
 def standardized(cfg: RunConfig, dataset: TrajectoryDataset, latents):
-    """``latents`` as the model reads them: through a per-feature normaliser fitted on the training
-    episodes' frames when ``model.latent_norm=standardize`` (:class:`StandardizedLatents`), else
-    unchanged. The fit is deterministic (evenly spaced frames), so every stage and rank gets the same."""
-    if getattr(model_options(cfg), "latent_norm", "none") != "standardize":
+    """``latents`` as the model reads them: through a normaliser fitted on the training episodes'
+    frames when ``model.latent_norm`` is ``standardize`` (per feature) or ``scale`` (per-feature mean,
+    one shared scale), as :class:`StandardizedLatents`; else unchanged. The fit is deterministic
+    (evenly spaced frames), so every stage and rank gets the same."""
+    mode = getattr(model_options(cfg), "latent_norm", "none")
+    if mode not in ("standardize", "scale"):
         return latents
     train = split(cfg, len(dataset.episode_starts)).train_episodes
     rows = (dataset.episode_starts[train][:, None] + torch.arange(dataset.episode_len)).reshape(-1)
-    normalizer = fit_latent_normalizer(latents, rows)
-    log.info("model.latent_norm=standardize: latents standardised per feature (mean |mu| %.3g, std in [%.3g, %.3g])",
+    normalizer = fit_latent_normalizer(latents, rows, shared_scale=mode == "scale")
+    log.info("model.latent_norm=%s: latents normalised (mean |mu| %.3g, std in [%.3g, %.3g])", mode,
              float(normalizer.mean.abs().mean()), float(normalizer.std.min()), float(normalizer.std.max()))
     return StandardizedLatents(latents, normalizer)
 
@@ -395,7 +397,9 @@ def train_world_model(cfg: RunConfig, dataset: TrajectoryDataset, latents, split
     joint = joint_decoder(cfg, entry, model, latents, dataset)  # decoder.joint=true: trained in these steps
 
     def batcher(episodes):
-        windows = FrameskipWindows(dataset.episode_starts, dataset.episode_len, episodes, h, fs)
+        # H + 1 frames (plus model.rollout_steps for dinowm): FrameskipWindows counts the frames after the first
+        windows = FrameskipWindows(dataset.episode_starts, dataset.episode_len, episodes,
+                                   entry.window_frames(model, h) - 1, fs)
         return WindowBatcher(windows, frames, dataset.actions, dataset.proprio, action_norm, proprio_norm, device,
                              pixels=dataset.pixels if joint else None)
 
@@ -558,7 +562,7 @@ def make_model_env(payload: dict, model, encoder: FrozenEncoder | None, env, cfg
     entry = MODELS.get(payload.get("model_name", "dinowm"))
     action_norm, proprio_norm = (Normalizer.from_dict(payload["normalizers"][k]) for k in ("action", "proprio"))
     fs = cfg.env.frameskip
-    latent_norm = payload["normalizers"].get("latent")  # model.latent_norm=standardize
+    latent_norm = payload["normalizers"].get("latent")  # model.latent_norm=standardize or scale
     observer = Observer(encoder if entry.inputs == "latents" else None, action_norm, proprio_norm, fs,
                         latent_norm=Normalizer.from_dict(latent_norm) if latent_norm else None)
     low, high = normalized_action_bounds(env, fs, action_norm)  # env's action box, normalised

@@ -23,6 +23,7 @@ SMALL = {
     "resnet18": (dict(resolution=32), 1, 512, "pooled"),
     "r3m": (dict(resolution=32), 1, 512, "pooled"),
     TIMM_TINY: (dict(resolution=32), 4, 192, "patch"),
+    "pixels": (dict(resolution=32, grid=8, blur=2.0), 1, 192, "pixels"),
 }
 
 

@@ -1,4 +1,5 @@
-"""model.latent_norm=standardize: per-feature standardised latents in training, decoding and planning."""
+"""model.latent_norm=standardize (per feature) and scale (one shared scale): normalised latents in
+training, decoding and planning."""
 import pytest
 import torch
 from tensordict import TensorDict
@@ -46,8 +47,9 @@ def test_a_dead_feature_that_moves_later_is_not_blown_up():
     assert norm.normalize(torch.tensor([0.0, 0.05])).abs().max() < 20  # not 0.05 / 1e-6
 
 
-def test_trained_model_plans_on_latents_standardised_as_in_training(tmp_path):
-    settings = tiny_settings(tmp_path, "env=point", "model.latent_norm=standardize")
+@pytest.mark.parametrize("mode", ["standardize", "scale"])
+def test_trained_model_plans_on_latents_standardised_as_in_training(tmp_path, mode):
+    settings = tiny_settings(tmp_path, "env=point", f"model.latent_norm={mode}")
     trainer = train_tiny(settings)
     payload = torch.load(tmp_path / "run" / "checkpoints" / "last.pt", weights_only=False)
     saved = Normalizer.from_dict(payload["normalizers"]["latent"])
@@ -58,6 +60,7 @@ def test_trained_model_plans_on_latents_standardised_as_in_training(tmp_path):
     # training read the standardised cache ...
     assert torch.allclose(trainer.train_batches.frames[rows], saved.normalize(raw[rows]))
     assert saved.std.min() > 0 and not torch.allclose(saved.mean, torch.zeros_like(saved.mean))
+    assert torch.all(saved.std == saved.std[0]) == (mode == "scale")  # scale: one std shared by every feature
     # ... and the model env standardises what the encoder sees in the same way
     model, payload = pipeline.load_world_model(tmp_path / "run" / "checkpoints" / "last.pt", encoder=encoder)
     env = pipeline.make_eval_env(settings)

@@ -1,5 +1,5 @@
 """Per-dimension mean/std normalisation, fitted on training episodes: of raw actions and proprio,
-and (``model.latent_norm=standardize``) of the encoder's frame latents."""
+and (``model.latent_norm=standardize`` or ``scale``) of the encoder's frame latents."""
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -46,7 +46,11 @@ class StandardizedLatents:
     ``model.latent_norm=standardize`` trains, decodes and plans on these: every feature dim has
     zero mean and unit variance over the training frames, so the part of a latent that changes
     between frames is not drowned by the part that never does (an untrained encoder's features are
-    mostly constant offsets). Same interface as the source: ``[rows]`` and ``shape``.
+    mostly constant offsets). ``model.latent_norm=scale`` removes the per-feature mean and divides
+    every feature by one shared scale (the root mean per-feature variance), so distances keep their
+    geometry and only change units: a typical latent change is then O(1) for every encoder, and
+    ``env.alpha`` weighs the proprio term against it alike. Same interface as the source: ``[rows]``
+    and ``shape``.
 
     Examples:
         >>> source = torch.tensor([[[1.0, 10.0]], [[3.0, 10.0]]])  # (N=2, P=1, E=2)
@@ -66,10 +70,18 @@ class StandardizedLatents:
         return self.latents.shape
 
 
-def fit_latent_normalizer(latents, rows: torch.Tensor, max_frames: int = 4096, batch: int = 512) -> Normalizer:
+def fit_latent_normalizer(latents, rows: torch.Tensor, max_frames: int = 4096, batch: int = 512,
+                          shared_scale: bool = False) -> Normalizer:
     """Per-feature mean/std of ``latents[rows]`` ``(n, P, E)`` over frames and patches; at most
     ``max_frames`` rows, evenly spaced (deterministic), read ``batch`` at a time. Each std is at least
-    1 % of the mean std over features."""
+    1 % of the mean std over features. ``shared_scale``: every feature gets the same std, the root of
+    the mean per-feature variance (``model.latent_norm=scale``).
+
+    Examples:
+        >>> source = torch.tensor([[[0.0, 0.0]], [[2.0, 4.0]]])  # per-feature variances 2 and 8
+        >>> fit_latent_normalizer(source, torch.arange(2), shared_scale=True).std
+        tensor([2.2361, 2.2361])
+    """
     rows = rows.reshape(-1)
     if len(rows) > max_frames:
         rows = rows[torch.linspace(0, len(rows) - 1, max_frames).long()]
@@ -84,5 +96,7 @@ def fit_latent_normalizer(latents, rows: torch.Tensor, max_frames: int = 4096, b
     std = ((total_sq / count - mean * mean).clamp_min(0) * count / max(count - 1, 1)).sqrt()
     # A feature (almost) constant over the fitted frames (a dead ReLU channel) is not blown up by
     # 1 / std should it ever move: its std is floored at 1 % of the mean feature std.
+    if shared_scale:
+        return Normalizer(mean.float(), std.pow(2).mean().sqrt().clamp_min(1e-6).expand_as(std).float().clone())
     floor = max(float(std.mean()) * 1e-2, 1e-6)
     return Normalizer(mean.float(), std.clamp_min(floor).float())

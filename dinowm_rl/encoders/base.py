@@ -13,9 +13,9 @@ from dinowm_rl.errors import ConfigError
 
 log = logging.getLogger(__name__)
 
-#: what a latent token stands for: a patch of the image, the CLS token, a globally pooled vector, or a
-#: cell of a conv feature map average-pooled to a coarse grid
-FEATURES = ("patch", "cls", "pooled", "grid")
+#: what a latent token stands for: a patch of the image, the CLS token, a globally pooled vector, a
+#: cell of a conv feature map average-pooled to a coarse grid, or the (blurred, pooled) frame itself
+FEATURES = ("patch", "cls", "pooled", "grid", "pixels")
 IMAGENET_MEAN = (0.485, 0.456, 0.406)
 IMAGENET_STD = (0.229, 0.224, 0.225)
 
@@ -32,7 +32,7 @@ class EncoderInfo:
     """
 
     name: str  # registry name, e.g. "dinov2_vits14", "dino_cls", "timm:vit_small_patch16_224"
-    weights_id: str  # "hub:<url>", "file:<path>@<sha>" or "random:seed=<n>"
+    weights_id: str  # "hub:<url>", "file:<path>@<sha>", "random:seed=<n>" or "none" (no weights: pixels)
     resolution: int  # encoder input side in px
     mean: tuple[float, float, float]  # pixel normalisation after scaling to [0, 1]
     std: tuple[float, float, float]
@@ -43,7 +43,8 @@ class EncoderInfo:
 
     @property
     def pretrained(self) -> bool:
-        return not self.weights_id.startswith("random")
+        """Whether the latents come from pre-trained weights (not random ones, and not a weight-free encoder)."""
+        return not (self.weights_id.startswith("random") or self.weights_id == "none")
 
     def cache_key(self) -> str:
         """Folder name of this encoder's latent cache: readable prefix + hash of the identity.

@@ -168,7 +168,8 @@ class JointDecoderLoss(nn.Module):
         frames = to_unit(batch["pixels"])  # (B, H+1, S, S, 3)
         true_latents = batch["frames"].detach()
         reconstruction = F.mse_loss(self.decoder(true_latents.flatten(0, 1)), frames.flatten(0, 1))
-        prediction = F.mse_loss(self.decoder(predicted.flatten(0, 1)), frames[:, 1:].flatten(0, 1))
+        # the teacher-forced predictions are of frames 2..H+1 (a window may hold rollout frames after them)
+        prediction = F.mse_loss(self.decoder(predicted.flatten(0, 1)), frames[:, 1 : predicted.shape[1] + 1].flatten(0, 1))
         decoder_loss = reconstruction + prediction
         world_model_loss = out["loss"]
         return {**out, "loss": world_model_loss + decoder_loss, "world_model_loss": world_model_loss.detach(),

@@ -6,7 +6,7 @@ from dataclasses import dataclass, field
 import torch
 from tensordict import TensorDictBase
 
-from dinowm_rl.config import POSITIVE, Checked, check_that, one_of
+from dinowm_rl.config import NON_NEGATIVE, POSITIVE, Checked, check_that, one_of
 from dinowm_rl.models.registry import ModelDims, ModelEntry
 from dinowm_rl.models.world_model import DinoWorldModel, WorldModelConfig
 
@@ -25,9 +25,13 @@ class DinoWMOptions(Checked):
     proprio_emb_dim: int = field(default=10, metadata=POSITIVE)  # proprio embedding width
     causal_mask: bool = True  # frame-level causal attention; false: the paper's "no mask" ablation (Table 7)
     predict_residual: bool = False  # predict each frame's change (next = current + output); not in the paper
+    # frames predicted open loop (from the model's own predictions) after the teacher-forced ones in each
+    # training window, as planning rolls out; 0: the paper's teacher forcing only
+    rollout_steps: int = field(default=0, metadata=NON_NEGATIVE)
     # standardize: train and plan on frame latents with zero mean, unit variance per feature dim
-    # (fitted on the training frames, saved in the checkpoint); none: the encoder's latents as they are
-    latent_norm: str = field(default="none", metadata=one_of("none", "standardize"))
+    # (fitted on the training frames, saved in the checkpoint); scale: per-feature mean removed, one
+    # shared scale for every feature (distances keep their geometry); none: the encoder's latents as they are
+    latent_norm: str = field(default="none", metadata=one_of("none", "standardize", "scale"))
 
 
 class DinoWMEntry(ModelEntry):
@@ -54,7 +58,11 @@ class DinoWMEntry(ModelEntry):
             proprio_emb_dim=options.proprio_emb_dim, depth=options.depth, heads=options.heads,
             dim_head=options.dim_head, mlp_dim=options.mlp_dim, dropout=options.dropout,
             causal_mask=options.causal_mask, predict_residual=options.predict_residual,
+            rollout_steps=options.rollout_steps,
         ))
+
+    def window_frames(self, model: DinoWorldModel, history: int) -> int:
+        return model.window_frames
 
     def config_of(self, model: DinoWorldModel) -> dict:
         return model.config.to_dict()

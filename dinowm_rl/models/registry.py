@@ -13,8 +13,9 @@ model, so that none of them names a model's parts:
 * ``model_env(model, observer, action_low, action_high, alpha, precision, device)``: the
   TorchRL env that planners plan in, with ``initial_state`` / ``observe`` for the closed loop.
 
-Batches are TensorDicts ``(B,)`` with ``frames`` ``(B, H+1, ...)`` (latents or pixels),
-``proprio`` ``(B, H+1, p)`` (normalised), ``action`` ``(B, H, A)`` (normalised tokens) and,
+Batches are TensorDicts ``(B,)`` with ``frames`` ``(B, T, ...)`` (latents or pixels),
+``proprio`` ``(B, T, p)`` (normalised), ``action`` ``(B, T - 1, A)`` (normalised tokens), where
+``T = window_frames(model)`` is ``H + 1`` unless the entry says otherwise, and,
 when the data has one, ``("next", "reward")``.
 """
 from __future__ import annotations
@@ -66,6 +67,11 @@ class ModelEntry(abc.ABC):
 
         raise ConfigError(f"model={self.name} does not expose its predicted latents, so decoder.joint=true cannot "
                           f"train a decoder alongside it; use decoder.joint=false (the decoder's own loop).")
+
+    def window_frames(self, model: nn.Module, history: int) -> int:
+        """Frames per training window: ``history + 1`` (``H`` of context, one predicted) unless the
+        model also trains on frames after them (DINO-WM's ``model.rollout_steps``)."""
+        return history + 1
 
     def check_frames(self, options, frame_size: int) -> None:
         """Refuse frames of ``frame_size`` px that a pixel model cannot take (a ``ConfigError``),

@@ -33,6 +33,7 @@ class WorldModelConfig:
     emb_dropout: float = 0.0
     causal_mask: bool = True  # frame-level causal attention (False: the paper's "no mask" ablation)
     predict_residual: bool = False  # predict each frame's change: next = current + predictor output
+    rollout_steps: int = 0  # extra frames predicted open loop from the model's own predictions in training (0: the paper)
 
     @property
     def token_dim(self) -> int:
@@ -89,32 +90,65 @@ class DinoWorldModel(nn.Module):
         extra = torch.cat([proprio_emb, act], dim=-1).unsqueeze(2).expand(-1, -1, p, -1)
         return torch.cat([visual, extra.to(visual.dtype)], dim=-1)
 
+    @property
+    def window_frames(self) -> int:
+        """Frames per training window: ``H + 1`` teacher-forced, plus ``rollout_steps``."""
+        return self.config.history + 1 + self.config.rollout_steps
+
     def loss(self, visual: torch.Tensor, proprio: torch.Tensor, action: torch.Tensor,
              return_prediction: bool = False) -> dict[str, torch.Tensor]:
-        """Teacher-forced next-frame MSE on a window of ``H + 1`` frames (action dims excluded).
+        """Next-frame MSE on a window of :attr:`window_frames` frames (action dims excluded).
 
-        ``return_prediction`` adds ``"prediction"``: the predicted visual latents of frames
+        The first ``H + 1`` frames are teacher-forced, as in the paper: the prediction of frame
+        ``t + 1`` reads the true frames ``<= t``. With ``rollout_steps = r > 0``, frames
+        ``H + 2 .. H + 1 + r`` are then predicted open loop, each from the last ``H`` frames of
+        (true, then predicted) latents and proprio embeddings, as planning does; gradients flow
+        through the fed-back predictions. The loss is the mean of the teacher-forced term and the
+        ``r`` rollout terms (``"rollout_loss"``: the mean of the latter).
+
+        ``return_prediction`` adds ``"prediction"``: the teacher-forced visual latents of frames
         ``2..H+1``, ``(B, H, P, E)``, not detached (for a decoder trained alongside)."""
-        h = self.config.history
-        if visual.shape[1] != h + 1:
-            raise ValueError(f"loss expects windows of history + 1 = {h + 1} frames, got {visual.shape[1]}")
-        proprio_emb = self.embed_proprio(proprio)  # (B, H+1, 10)
+        h, r = self.config.history, self.config.rollout_steps
+        if visual.shape[1] != h + 1 + r:
+            raise ValueError(f"loss expects windows of history + 1 + rollout_steps = {h + 1 + r} frames, "
+                             f"got {visual.shape[1]}")
+        proprio_emb = self.embed_proprio(proprio)  # (B, T, 10)
         pred = self.predictor(self.tokens(visual[:, :h], proprio_emb[:, :h], action[:, :h]))
-        e = self.config.emb_dim
-        target_visual = visual[:, 1:].detach()
-        target_proprio = proprio_emb[:, 1:].detach()
-        pe = self.config.proprio_emb_dim
         if self.config.predict_residual:  # outputs are changes of the frame they are read at
             pred = self._add_current(pred, visual[:, :h], proprio_emb[:, :h])
-        visual_loss = F.mse_loss(pred[..., :e], target_visual)
-        # Every patch carries the proprio embedding, so every patch's proprio output is supervised.
-        proprio_loss = F.mse_loss(pred[..., e : e + pe], target_proprio.unsqueeze(2).expand(-1, -1, pred.shape[2], -1))
-        # Equal to one MSE over the (visual + proprio) feature axis of every token, as the paper.
-        loss = (visual_loss * e + proprio_loss * pe) / (e + pe)
-        out = {"loss": loss, "visual_loss": visual_loss.detach(), "proprio_loss": proprio_loss.detach()}
+        loss, visual_loss, proprio_loss = self._frame_losses(pred, visual[:, 1 : h + 1], proprio_emb[:, 1 : h + 1])
+        out = {"visual_loss": visual_loss.detach(), "proprio_loss": proprio_loss.detach()}
+        if r:
+            e, pe = self.config.emb_dim, self.config.proprio_emb_dim
+            history_v, history_p = visual[:, 1:h], proprio_emb[:, 1:h]  # true frames 2..H
+            next_v, next_p = pred[:, -1:, :, :e], pred[:, -1:, 0, e : e + pe]  # predicted frame H+1
+            rollout = []
+            for j in range(1, r + 1):
+                history_v = torch.cat([history_v, next_v], 1)[:, -h:]
+                history_p = torch.cat([history_p, next_p], 1)[:, -h:]
+                step = self.predictor(self.tokens(history_v, history_p, action[:, j : j + h]), last_frame_only=True)
+                if self.config.predict_residual:
+                    step = self._add_current(step, history_v[:, -1:], history_p[:, -1:])
+                rollout.append(self._frame_losses(step, visual[:, h + j : h + j + 1], proprio_emb[:, h + j : h + j + 1])[0])
+                next_v, next_p = step[..., :e], step[:, :, 0, e : e + pe]
+            rollout_loss = torch.stack(rollout).mean()
+            loss = (loss + rollout_loss * r) / (1 + r)
+            out["rollout_loss"] = rollout_loss.detach()
+        out["loss"] = loss
         if return_prediction:
-            out["prediction"] = pred[..., :e]
+            out["prediction"] = pred[..., : self.config.emb_dim]
         return out
+
+    def _frame_losses(self, pred: torch.Tensor, target_visual: torch.Tensor, target_proprio_emb: torch.Tensor):
+        """``(loss, visual_loss, proprio_loss)`` of predictions ``(B, T, P, D)`` against the frames they
+        predict (targets detached)."""
+        e, pe = self.config.emb_dim, self.config.proprio_emb_dim
+        visual_loss = F.mse_loss(pred[..., :e], target_visual.detach())
+        # Every patch carries the proprio embedding, so every patch's proprio output is supervised.
+        target = target_proprio_emb.detach().unsqueeze(2).expand(-1, -1, pred.shape[2], -1)
+        proprio_loss = F.mse_loss(pred[..., e : e + pe], target)
+        # Equal to one MSE over the (visual + proprio) feature axis of every token, as the paper.
+        return (visual_loss * e + proprio_loss * pe) / (e + pe), visual_loss, proprio_loss
 
     def _add_current(self, pred: torch.Tensor, visual: torch.Tensor, proprio_emb: torch.Tensor) -> torch.Tensor:
         """``predict_residual``: add the current frame's visual latent ``(..., P, E)`` and proprio

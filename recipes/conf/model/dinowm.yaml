@@ -10,4 +10,5 @@ action_emb_dim: 10   # action token embedding width
 proprio_emb_dim: 10  # proprio embedding width
 causal_mask: true    # frame-level causal attention; false: the "no mask" ablation (earlier frames see later ones)
 predict_residual: false   # predict each frame's change (next = current + output); not the paper's
-latent_norm: none   # none | standardize: per-feature zero mean / unit variance latents (fitted on training frames); not the paper's
+rollout_steps: 0     # frames predicted open loop from its own predictions after the teacher-forced ones, in training; 0: the paper
+latent_norm: none   # none | standardize: per-feature zero mean / unit variance | scale: per-feature mean, one shared scale (fitted on training frames); not the paper's
