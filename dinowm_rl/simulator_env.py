@@ -11,7 +11,9 @@ candidates exactly as the simulator does.
 
 State: ``sim_state`` ``(state_dim,)`` (the env's full state), ``goal_state`` ``(state_dim,)`` and
 ``goal_distance`` ``(1,)``: :func:`~dinowm_rl.planners.oracle.state_cost` to the goal, the sum
-of the env's ``*_dist`` distances divided by their success thresholds.
+of the env's ``*_dist`` distances divided by their success thresholds, unless a ``cost_fn`` is
+given: :class:`~dinowm_rl.evaluation.diagnosis.TrueFrameCost` scores the true next frames with a
+world model's own latent cost instead (a *perfect predictor* with that model's encoder and cost).
 
 A step loops over the batch rows in Python on one env copy (planning 96 candidates x 3 tokens
 x 5 raw actions is 1,440 simulator steps): a CPU-bound upper bound, not a fast planner. With
@@ -40,9 +42,9 @@ class SimulatorStep(nn.Module):
     """One token in the simulator for every batch row (a TensorDictModule body)."""
 
     def __init__(self, rollout_pool: RolloutPool, to_raw: Callable[[torch.Tensor], torch.Tensor], cost: str,
-                 scales: dict):
+                 cost_fn: Callable):
         super().__init__()
-        self.rollout_pool, self.to_raw, self.cost, self.scales = rollout_pool, to_raw, cost, scales
+        self.rollout_pool, self.to_raw, self.cost, self.cost_fn = rollout_pool, to_raw, cost, cost_fn
 
     def forward(self, sim_state, goal_state, previous_distance, action):
         batch = sim_state.shape[:-1]
@@ -50,7 +52,7 @@ class SimulatorStep(nn.Module):
         raw = self.to_raw(action.reshape(-1, action.shape[-1]).float()).double().numpy()  # (N, f, a)
         nxt = self.rollout_pool.states(states, raw[:, None])[:, 0]
         goals = goal_state.reshape(-1, goal_state.shape[-1]).double().numpy()
-        distance = torch.as_tensor(state_cost(self.rollout_pool.env, goals, nxt, self.scales), dtype=torch.float32)
+        distance = torch.as_tensor(self.cost_fn(goals, nxt), dtype=torch.float32)
         distance = distance.reshape(*batch, 1)
         reward = -distance if self.cost == "horizon_sum" else previous_distance - distance
         return torch.as_tensor(nxt, dtype=sim_state.dtype).reshape(sim_state.shape), reward, distance
@@ -70,6 +72,8 @@ class SimulatorModelEnv(ModelBasedEnvBase):
         workers: processes rolling the batch rows out (1: this process). ``make_env`` must then be
             picklable (a module-level function or a ``functools.partial`` of one, not a lambda);
             the next states do not depend on it.
+        cost_fn: ``cost_fn(goal_states, states) -> (N,)`` on float64 arrays ``(N, state_dim)``, the
+            goal distance planners minimise; ``None``: the state cost over ``scales`` (the oracle).
 
     Examples:
         >>> from torchrl.envs.utils import check_env_specs
@@ -87,13 +91,15 @@ class SimulatorModelEnv(ModelBasedEnvBase):
     uses_simulator_state = True
 
     def __init__(self, make_env: Callable[[], GoalEnv], frameskip: int, action_norm: Normalizer | None = None,
-                 planning_cost: str = "final", scales: dict | None = None, device="cpu", workers: int = 1):
+                 planning_cost: str = "final", scales: dict | None = None, device="cpu", workers: int = 1,
+                 cost_fn: Callable | None = None):
         if planning_cost not in PLANNING_COSTS:
             raise ValueError(f"eval.planning_cost must be one of {PLANNING_COSTS}, got {planning_cost!r}")
         rollout_pool = RolloutPool(make_env, workers)
         sim = rollout_pool.env
         scales = {**success_scales(sim), **(scales or {})}
-        step = TensorDictModule(SimulatorStep(rollout_pool, self._to_raw, planning_cost, scales),
+        self.cost_fn = cost_fn or (lambda goals, states: state_cost(sim, goals, states, scales))
+        step = TensorDictModule(SimulatorStep(rollout_pool, self._to_raw, planning_cost, self.cost_fn),
                                 in_keys=["sim_state", "goal_state", "goal_distance", "action"],
                                 out_keys=["sim_state", "reward", "goal_distance"])
         super().__init__(step, device=device, batch_size=torch.Size([]))
@@ -119,7 +125,7 @@ class SimulatorModelEnv(ModelBasedEnvBase):
 
     def make_state(self, states: torch.Tensor, goal_states: torch.Tensor) -> TensorDict:
         """Planning state ``(B,)`` from true states ``(B, state_dim)`` and goal states ``(B, state_dim)``."""
-        distance = state_cost(self.sim, goal_states.double().numpy(), states.double().numpy(), self.scales)
+        distance = self.cost_fn(goal_states.double().numpy(), states.double().numpy())
         return TensorDict({"sim_state": states.float(), "goal_state": goal_states.float(),
                            "goal_distance": torch.as_tensor(distance, dtype=torch.float32).reshape(-1, 1)},
                           batch_size=[states.shape[0]], device=self.device)

@@ -9,6 +9,9 @@ On the episodes of ``eval.seed`` it plans with the configured planner
 * in the learned model (the method's figure),
 * in the real simulator (:class:`~dinowm_rl.simulator_env.SimulatorModelEnv`: the *same* planner
   class, options, action tokens, cost and sampling seeds; ORACLE, it reads simulator state),
+* in the real simulator again, but minimising the *model's own* latent cost of the true frames
+  (:class:`~dinowm_rl.evaluation.diagnosis.TrueFrameCost`): a perfect predictor with this
+  encoder, ``env.alpha`` and planner (``perfect_predictor``; models with frame latents only),
 
 beside random actions and doing nothing, and measures how well the model's planning cost ranks
 the planner's first-iteration candidates compared with the simulator's (Spearman rank
@@ -36,14 +39,14 @@ from dinowm_rl import pipeline  # noqa: E402
 from dinowm_rl.config import resolve_device, validate_config  # noqa: E402
 from dinowm_rl.data.atomic import write_json_atomic, write_text_atomic  # noqa: E402
 from dinowm_rl.errors import CheckpointError, ConfigError, DinoWMError  # noqa: E402
-from dinowm_rl.evaluation.diagnosis import (agreement_at_starts, prediction_error_by_step,  # noqa: E402
-                                            true_frame_agreement)
+from dinowm_rl.evaluation.diagnosis import (TrueFrameCost, agreement_at_starts,  # noqa: E402
+                                            prediction_error_by_step, true_frame_agreement)
 from dinowm_rl.evaluation.runner import score_start_states  # noqa: E402
-from dinowm_rl.evaluation.setup import prepare_evaluation  # noqa: E402
+from dinowm_rl.evaluation.setup import prepare_evaluation, simulator_env  # noqa: E402
 from dinowm_rl.runtime import reexec_with_tuned_malloc  # noqa: E402
 
 log = logging.getLogger("diagnose")
-ROWS = ("model", "oracle_same_planner", "random", "do_nothing")
+ROWS = ("model", "perfect_predictor", "oracle_same_planner", "random", "do_nothing")
 
 
 def run(cfg: DictConfig) -> dict:
@@ -70,6 +73,16 @@ def run(cfg: DictConfig) -> dict:
     rows["oracle_same_planner"] = setup.run(setup.planner_in(simulator), f"plan ({name}) in the simulator", simulator)
     rows["oracle_same_planner"]["uses_simulator_state"] = True
     timings["oracle_same_planner_s"] = time.time() - t
+    if hasattr(setup.model_env, "encode_observations"):  # frame latents: plan on true frames, scored by the model
+        t = time.time()
+        cost = TrueFrameCost(setup.model_env, lambda: pipeline.make_eval_env(settings))
+        perfect = simulator_env(settings, setup.payload, cost_fn=cost)
+        try:
+            rows["perfect_predictor"] = setup.run(setup.planner_in(perfect), f"plan ({name}) on true frames", perfect)
+        finally:
+            perfect.close(), cost.close()
+        rows["perfect_predictor"]["uses_simulator_state"] = True
+        timings["perfect_predictor_s"] = time.time() - t
     t = time.time()
     rows["random"] = setup.run(setup.random_policy(), "random actions")
     timings["random_s"] = time.time() - t
@@ -109,9 +122,13 @@ def run(cfg: DictConfig) -> dict:
         "encoder_pretrained": encoder.info.pretrained,
         "rows": {k: _summary(v) for k, v in rows.items()},
         "model_to_oracle_ratio": model_sr / oracle_sr if oracle_sr > 0 else float("nan"),
+        # what a perfect predictor with this encoder and cost reaches, against the oracle
+        "perfect_predictor_to_oracle_ratio": (rows["perfect_predictor"]["success_rate"] / oracle_sr
+                                              if "perfect_predictor" in rows and oracle_sr > 0 else float("nan")),
         "cost_agreement": agreement,
         "prediction_error": prediction,
-        "episodes": {k: rows[k]["episodes"] for k in ("model", "oracle_same_planner", "random")},
+        "episodes": {k: rows[k]["episodes"] for k in ("model", "perfect_predictor", "oracle_same_planner", "random")
+                     if k in rows},
         "timings": timings, "wall_time_s": time.time() - t_start,
     }
     out = Path(settings.out_dir) / "diagnosis"
@@ -136,11 +153,14 @@ def markdown(result: dict) -> str:
              f"cost {result['planning_cost']}, eval.seed {result['eval_seed']}, {result['n_episodes']} episodes", "",
              "| planning in | success | 95 % interval | mean distances |", "| --- | --- | --- | --- |"]
     for key in ROWS:
+        if key not in result["rows"]:
+            continue
         r = result["rows"][key]
         ci = r.get("success_rate_ci95") or [float("nan")] * 2
         dists = ", ".join(f"{k[5:]} {v:.3g}" for k, v in r.items() if k.startswith("mean_"))
         lines.append(f"| {key} | {r['success_rate']:.3f} | [{ci[0]:.2f}, {ci[1]:.2f}] | {dists} |")
-    lines += ["", f"model / oracle success ratio: {result['model_to_oracle_ratio']:.2f}", "",
+    lines += ["", f"model / oracle success ratio: {result['model_to_oracle_ratio']:.2f}; perfect predictor / oracle: "
+              f"{result.get('perfect_predictor_to_oracle_ratio', float('nan')):.2f}", "",
               "Agreement of the model's cost with the simulator's over the planner's first-iteration candidates:", "",
               "| horizon | rank correlation | top-k overlap | regret |", "| --- | --- | --- | --- |"]
     for t, s in result["cost_agreement"]["by_horizon"].items():

@@ -162,7 +162,10 @@ def test_diagnose_recipe_end_to_end_on_tiny_sizes(tmp_path):
     load_recipe("dinowm").run(tiny_config(tmp_path, "env=point", "stages=[generate,encode,train]"))
     result = load_recipe("diagnose").run(tiny_config(tmp_path, "env=point"))
     written = json.loads((tmp_path / "run" / "diagnosis" / "diagnosis.json").read_text())
-    assert set(written["rows"]) == {"model", "oracle_same_planner", "random", "do_nothing"}
+    assert set(written["rows"]) == {"model", "perfect_predictor", "oracle_same_planner", "random", "do_nothing"}
+    assert result["rows"]["perfect_predictor"]["uses_simulator_state"] is True
+    ratio = result["perfect_predictor_to_oracle_ratio"]  # nan (null in the file) when the oracle never succeeds
+    assert (math.isnan(ratio) and written["perfect_predictor_to_oracle_ratio"] is None) or ratio >= 0
     assert written["n_episodes"] == 2 and set(written["cost_agreement"]["by_horizon"]) == {"1", "2"}
     ceiling = written["cost_agreement"]["true_frames"]  # the encoder's own ceiling, on the same candidates
     assert ceiling["horizon"] == 2 and len(ceiling["episodes"]) == 2 and -1 <= ceiling["rank_correlation"] <= 1
@@ -171,6 +174,7 @@ def test_diagnose_recipe_end_to_end_on_tiny_sizes(tmp_path):
     assert pred["steps_ahead"][0] == 1 and len(pred["latent_mse"]) == len(pred["steps_ahead"]) >= 2
     assert all(v >= 0 for v in pred["latent_mse"]) and pred["n_episodes"] == 2
     assert "| oracle_same_planner |" in (tmp_path / "run" / "diagnosis" / "diagnosis.md").read_text()
+    assert "| perfect_predictor |" in (tmp_path / "run" / "diagnosis" / "diagnosis.md").read_text()
 
 
 def test_diagnose_without_a_checkpoint_says_how_to_train(tmp_path):
@@ -201,3 +205,33 @@ def test_latest_visual_is_the_newest_frame_of_a_partly_filled_history():
     visual = torch.randn(2, 2, 4, 8)  # two of three history slots filled
     state = env.make_state(visual, torch.zeros(2, 2, 4), torch.zeros(2, 1, 10), torch.zeros(2, 4, 8), torch.zeros(2, 4))
     assert torch.equal(DinoWMEnv.latest_visual(state), visual[:, 1])
+
+
+def test_planning_on_true_frames_with_a_model_cost_reaches_the_goal():
+    """SimulatorModelEnv with TrueFrameCost: the planner minimises a model's cost of true frames. A
+    stand-in model whose cost is the squared position error (read from the rendered proprio) plans
+    like the oracle, and its cost is the one reported in ``goal_distance``."""
+    from torchrl.modules import CEMPlanner
+
+    from dinowm_rl.envs import make_env
+    from dinowm_rl.evaluation.diagnosis import TrueFrameCost
+    from dinowm_rl.simulator_env import SimulatorModelEnv
+
+    class PositionCost:
+        def initial_state(self, observed, goal):
+            return {"goal_distance": (observed["proprio"][:, :2] - goal["proprio"][:, :2]).pow(2).sum(-1, keepdim=True)}
+
+    def make():
+        return make_env("point", render_size=8)
+
+    cost = TrueFrameCost(PositionCost(), make)
+    sim = SimulatorModelEnv(make, frameskip=2, cost_fn=cost)
+    start = sim.make_state(torch.zeros(1, 2), torch.tensor([[0.3, -0.2]]))
+    assert start["goal_distance"].item() == pytest.approx(0.13, rel=1e-4)  # 0.3^2 + 0.2^2, from rendered proprio
+    torch.manual_seed(0)
+    planner = CEMPlanner(sim, planning_horizon=2, optim_steps=4, num_candidates=64, top_k=8)
+    state = start
+    for _ in range(4):
+        state = sim.step(state.set("action", planner(state.clone())["action"]))["next"]
+    assert state["goal_distance"].item() < 0.25 * start["goal_distance"].item()
+    sim.close(), cost.close()

@@ -94,3 +94,14 @@ def test_shared_scale_keeps_distances_up_to_one_factor():
     per_feature = StandardizedLatents(latents, fit_latent_normalizer(latents, torch.arange(50)))[torch.arange(50)]
     ratio = distances(per_feature)[raw > 0] / raw[raw > 0]
     assert ratio.std() > 0.1
+
+
+def test_patch_tokens_are_blocks_of_the_single_token_grid():
+    frames = torch.randint(0, 256, (2, 32, 32, 3), dtype=torch.uint8, generator=torch.Generator().manual_seed(2))
+    whole = make_encoder("pixels", resolution=32, grid=8, blur=1.0)(frames)[:, 0].view(2, 3, 8, 8)
+    patches = make_encoder("pixels", resolution=32, grid=8, blur=1.0, patch=4)(frames)  # (2, 4, 48)
+    assert patches.shape == (2, 4, 48)
+    # token 1 is the top-right 4 x 4 block of cells, channel-major
+    torch.testing.assert_close(patches[:, 1], whole[:, :, :4, 4:].reshape(2, 48))
+    with pytest.raises(ConfigError, match="encoder.patch"):
+        make_encoder("pixels", resolution=32, grid=8, patch=3)

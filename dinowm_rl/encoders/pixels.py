@@ -1,17 +1,20 @@
-"""The frame itself as the latent: Gaussian-blurred, average-pooled to ``grid x grid``, one token.
+"""The frame itself as the latent: Gaussian-blurred, average-pooled to ``grid x grid``, as one token
+or as patch tokens.
 
-``pixels`` has no weights at all, so it is the same on every machine, trained or not. It is
-the encoder of the ``quick`` preset: without downloadable weights, an untrained network's
-features barely vary between frames (99.7 % of an untrained ResNet-18's pooled feature is the
-same in every PushT frame) and rank plans poorly, while a blurred low-resolution frame moves
-smoothly as the objects move. The blur widens the basin of the goal distance: two frames whose
+``pixels`` has no weights at all, so it is the same on every machine, trained or not: a
+reference for what the predictor and planner reach without any learned features. Without
+downloadable weights, an untrained network's features barely vary between frames (99.7 % of an
+untrained ResNet-18's pooled feature is the same in every PushT frame), while a blurred
+low-resolution frame moves smoothly as the objects move. The blur widens the basin of the goal distance: two frames whose
 objects do not overlap still differ less the closer the objects are (docs/evaluation.md,
 section 7f, measures it). It is not DINO-WM's pre-trained patch feature; it is the honest
 stand-in where no pre-trained weights exist.
 
 Options: ``resolution`` (the frames are resized to it first), ``grid`` (the output side: the
 token has ``3 * grid ** 2`` entries), ``blur`` (the Gaussian's standard deviation in pixels of
-``resolution``; 0 = none), ``mean``/``std`` (per-channel normalisation, default 0.5 / 0.5).
+``resolution``; 0 = none), ``patch`` (0: the whole grid as one token; else ``(grid / patch) ** 2``
+tokens of ``3 * patch ** 2`` entries, each a ``patch x patch`` block of cells, row-major, as a
+ViT's patch tokens), ``mean``/``std`` (per-channel normalisation, default 0.5 / 0.5).
 ``weights`` must be ``none`` or ``random`` (the latter so that presets which ask every encoder
 for untrained weights also work here): there is nothing to load or draw.
 """
@@ -56,7 +59,9 @@ def gaussian_blur(x: torch.Tensor, sigma: float) -> torch.Tensor:
 
 class PixelEncoder(FrozenEncoder):
     """Frames ``(B, S, S, 3)`` -> ``(B, 1, 3 * grid ** 2)``: normalised, blurred, pooled, flattened
-    channel-major (all red cells, then green, then blue; cells row-major).
+    channel-major (all red cells, then green, then blue; cells row-major). With ``patch > 0``:
+    ``(B, (grid / patch) ** 2, 3 * patch ** 2)``, one token per ``patch x patch`` block (row-major),
+    each flattened channel-major.
 
     Examples:
         >>> from dinowm_rl.encoders import make_encoder
@@ -64,19 +69,24 @@ class PixelEncoder(FrozenEncoder):
         >>> frames = torch.zeros(2, 64, 64, 3, dtype=torch.uint8)
         >>> enc(frames).shape, enc.info.feature, enc.info.pretrained
         (torch.Size([2, 1, 768]), 'pixels', False)
+        >>> make_encoder("pixels", resolution=64, grid=16, patch=4)(frames).shape
+        torch.Size([2, 16, 48])
     """
 
-    def __init__(self, info: EncoderInfo, grid: int, blur: float):
+    def __init__(self, info: EncoderInfo, grid: int, blur: float, patch: int = 0):
         super().__init__(info)
-        self.grid, self.blur = grid, blur
+        self.grid, self.blur, self.patch = grid, blur, patch
 
     def features(self, x: torch.Tensor) -> torch.Tensor:
-        x = F.adaptive_avg_pool2d(gaussian_blur(x, self.blur), self.grid)
-        return x.flatten(1).unsqueeze(1)
+        x = F.adaptive_avg_pool2d(gaussian_blur(x, self.blur), self.grid)  # (B, 3, G, G)
+        if not self.patch:
+            return x.flatten(1).unsqueeze(1)
+        b, c, n, p = x.shape[0], x.shape[1], self.grid // self.patch, self.patch
+        return x.view(b, c, n, p, n, p).permute(0, 2, 4, 1, 3, 5).reshape(b, n * n, c * p * p)
 
 
-def pixels(resolution: int = 64, grid: int = 16, blur: float = 8.0, weights: str = NO_WEIGHTS, seed: int = 0,
-           mean: tuple | None = None, std: tuple | None = None) -> PixelEncoder:
+def pixels(resolution: int = 64, grid: int = 16, blur: float = 8.0, patch: int = 0, weights: str = NO_WEIGHTS,
+           seed: int = 0, mean: tuple | None = None, std: tuple | None = None) -> PixelEncoder:
     """The ``pixels`` entry: see the module doc for the options."""
     del seed  # nothing random
     resolution = check_resolution("pixels", resolution)
@@ -89,11 +99,15 @@ def pixels(resolution: int = 64, grid: int = 16, blur: float = 8.0, weights: str
     if isinstance(blur, bool) or not isinstance(blur, (int, float)) or not 0 <= blur <= resolution:
         raise ConfigError(f"config key 'encoder.blur' must be a number in [0, encoder.resolution={resolution}] "
                           f"(the Gaussian's std in pixels; 0 = no blur) for pixels, got {blur!r}.")
+    if isinstance(patch, bool) or not isinstance(patch, int) or patch < 0 or (patch and grid % patch):
+        raise ConfigError(f"config key 'encoder.patch' must be 0 (one token) or a divisor of encoder.grid={grid} "
+                          f"for pixels, got {patch!r}.")
     mean, std = normalisation(mean, std, (0.5,) * 3, (0.5,) * 3)
+    side = patch or grid
     info = EncoderInfo(name="pixels", weights_id=NO_WEIGHTS, resolution=resolution, mean=mean, std=std,
-                       num_patches=1, emb_dim=3 * grid * grid, feature="pixels",
-                       arch=f"pixels:grid{grid}:blur{float(blur):g}")
-    return PixelEncoder(info, grid, float(blur))
+                       num_patches=(grid // side) ** 2, emb_dim=3 * side * side, feature="pixels",
+                       arch=f"pixels:grid{grid}:blur{float(blur):g}" + (f":patch{patch}" if patch else ""))
+    return PixelEncoder(info, grid, float(blur), patch)
 
 
 ENCODERS.add("pixels", pixels)

@@ -18,7 +18,11 @@ Candidates come from :func:`prior_candidates`: the distribution of a CEM's first
 :func:`true_frame_agreement` is the ceiling of that agreement for the model's *encoder and cost*:
 the same candidates executed in the simulator, their true final frames encoded and scored by the
 model env's own goal distance. A perfect predictor reaches it; when it is low, no predictor
-trained on these latents can rank plans well.
+trained on these latents can rank plans well. :class:`TrueFrameCost` is the same ceiling for
+*planning*: as the ``cost_fn`` of :class:`~dinowm_rl.simulator_env.SimulatorModelEnv`, the
+planner plans in the true simulator but minimises the model's latent cost of the true frames, so
+its success rate is what a perfect predictor would reach with this encoder, ``env.alpha`` and
+planner (the ``perfect_predictor`` row of ``recipes/diagnose.py``).
 """
 from __future__ import annotations
 
@@ -223,3 +227,48 @@ def true_frame_agreement(model_env, make_env, to_env_actions, episodes, n_candid
     summary = _summary(rows)
     return {**summary, "horizon": horizon, "n_candidates": n_candidates, "top_k": min(top_k, n_candidates),
             "episodes": rows}
+
+
+class TrueFrameCost:
+    """A model env's own goal distance of *true* states: each state is rendered by a copy of the real
+    env (``make_env()``), encoded as the model env sees observations, and scored against the
+    rendered goal state (:meth:`initial_state`'s ``goal_distance``). A ``cost_fn`` for
+    :class:`~dinowm_rl.simulator_env.SimulatorModelEnv`: ``cost(goal_states, states) -> (N,)``.
+
+    The goal is rendered from its state, so this needs an env whose frame and proprio are functions
+    of its state (every registered env's ``set_state`` + observation are).
+
+    Examples:
+        >>> import numpy as np
+        >>> class Distance:  # a stand-in model env: the squared pixel distance of the two frames
+        ...     def initial_state(self, observed, goal):
+        ...         d = (observed["pixels"].float() - goal["pixels"].float()).pow(2).mean((1, 2, 3))
+        ...         return {"goal_distance": d[:, None]}
+        >>> from dinowm_rl.envs import make_env
+        >>> cost = TrueFrameCost(Distance(), lambda: make_env("point", render_size=16))
+        >>> goal = np.array([[0.1, 0.1]] * 2)
+        >>> costs = cost(goal, np.array([[0.1, 0.1], [-0.1, -0.1]]))
+        >>> bool(costs[0] == 0 and costs[1] > 0)
+        True
+    """
+
+    def __init__(self, model_env, make_env):
+        self.model_env, self.env = model_env, make_env()
+
+    def observations(self, states: np.ndarray) -> TensorDict:
+        pixels, proprio = [], []
+        for state in states:
+            self.env.set_state(state)
+            obs = self.env._observation()
+            pixels.append(obs["pixels"]), proprio.append(obs["proprio"])
+        return TensorDict({"pixels": torch.stack(pixels), "proprio": torch.stack(proprio)}, batch_size=[len(states)])
+
+    @torch.no_grad()
+    def __call__(self, goal_states: np.ndarray, states: np.ndarray) -> np.ndarray:
+        unique, index = np.unique(np.asarray(goal_states), axis=0, return_inverse=True)
+        goals = self.observations(unique)[torch.as_tensor(index.reshape(-1))]
+        distance = self.model_env.initial_state(self.observations(np.asarray(states)), goals)["goal_distance"]
+        return distance.reshape(-1).double().cpu().numpy()
+
+    def close(self) -> None:
+        self.env.close()

@@ -86,14 +86,16 @@ class EvalSetup:
         return make_planner(self.settings.planner["name"], model_env, pipeline.planner_options(self.settings))
 
 
-def simulator_env(settings: RunConfig, payload: dict):
+def simulator_env(settings: RunConfig, payload: dict, cost_fn=None):
     """ORACLE (simulator state): the real simulator as a model env with the checkpoint's action
-    tokens (its action normaliser) and ``eval.planning_cost``, so any planner plans in it unchanged."""
+    tokens (its action normaliser) and ``eval.planning_cost``, so any planner plans in it unchanged.
+    ``cost_fn``: its goal distance (``None``: the state cost; see :class:`SimulatorModelEnv`)."""
     from dinowm_rl.simulator_env import SimulatorModelEnv
 
     return SimulatorModelEnv(partial(pipeline.make_eval_env, settings), settings.env.frameskip,
                              action_norm=Normalizer.from_dict(payload["normalizers"]["action"]),
-                             planning_cost=settings.eval.planning_cost, workers=pipeline.oracle_workers(settings))
+                             planning_cost=settings.eval.planning_cost, workers=pipeline.oracle_workers(settings),
+                             cost_fn=cost_fn)
 
 
 def prepare_evaluation(settings: RunConfig, encoder, device, dataset=None, world: World | None = None) -> EvalSetup:
