@@ -109,6 +109,9 @@ def run(cfg: DictConfig) -> dict:
     steps = min(setup.budget_tokens, 2 * setup.horizon)  # past the planning horizon too: does the error grow?
     prediction = prediction_error_by_step(setup.model_env, setup.make_envs, setup.episodes, steps,
                                           settings.eval.parallel, settings.eval.seed)
+    # the same with one raw action held over each token (smooth, as the explorer's data move)
+    held = prediction_error_by_step(setup.model_env, setup.make_envs, setup.episodes, steps, settings.eval.parallel,
+                                    settings.eval.seed, repeat=settings.env.frameskip)
     timings["prediction_error_s"] = time.time() - t
     simulator.close()
 
@@ -127,6 +130,7 @@ def run(cfg: DictConfig) -> dict:
                                               if "perfect_predictor" in rows and oracle_sr > 0 else float("nan")),
         "cost_agreement": agreement,
         "prediction_error": prediction,
+        "prediction_error_held_actions": held,
         "episodes": {k: rows[k]["episodes"] for k in ("model", "perfect_predictor", "oracle_same_planner", "random")
                      if k in rows},
         "timings": timings, "wall_time_s": time.time() - t_start,
@@ -175,6 +179,10 @@ def markdown(result: dict) -> str:
                   "| steps ahead | latent MSE | MSE of 'nothing moves' | ratio |", "| --- | --- | --- | --- |"]
         for row in zip(pred["steps_ahead"], pred["latent_mse"], pred["copy_start_mse"], pred["relative"]):
             lines.append("| %d | %.4g | %.4g | %.3f |" % row)
+        held = result.get("prediction_error_held_actions")
+        if held:
+            lines += ["", "The same with one raw action held over each token: ratio " +
+                      ", ".join(f"{r:.3f}" for r in held["relative"])]
     return "\n".join(lines) + "\n"
 
 

@@ -173,6 +173,8 @@ def test_diagnose_recipe_end_to_end_on_tiny_sizes(tmp_path):
     pred = written["prediction_error"]
     assert pred["steps_ahead"][0] == 1 and len(pred["latent_mse"]) == len(pred["steps_ahead"]) >= 2
     assert all(v >= 0 for v in pred["latent_mse"]) and pred["n_episodes"] == 2
+    held = written["prediction_error_held_actions"]
+    assert held["steps_ahead"] == pred["steps_ahead"] and held["latent_mse"] != pred["latent_mse"]
     assert "| oracle_same_planner |" in (tmp_path / "run" / "diagnosis" / "diagnosis.md").read_text()
     assert "| perfect_predictor |" in (tmp_path / "run" / "diagnosis" / "diagnosis.md").read_text()
 
@@ -235,3 +237,16 @@ def test_planning_on_true_frames_with_a_model_cost_reaches_the_goal():
         state = sim.step(state.set("action", planner(state.clone())["action"]))["next"]
     assert state["goal_distance"].item() < 0.25 * start["goal_distance"].item()
     sim.close(), cost.close()
+
+
+def test_held_candidates_repeat_one_raw_action_over_the_token():
+    from torchrl.data import Bounded
+
+    box = Bounded(-5 * torch.ones(10), 5 * torch.ones(10), (10,))
+    held = prior_candidates(box, 2, 3, 4, torch.Generator().manual_seed(0), repeat=5)
+    assert held.shape == (2, 3, 4, 10)
+    per_raw_action = held.view(2, 3, 4, 5, 2)  # (..., frameskip, raw action dim), as the token is laid out
+    assert torch.equal(per_raw_action, per_raw_action[..., :1, :].expand_as(per_raw_action))
+    assert not torch.equal(held[..., 0, :], held[..., 1, :])  # tokens still differ from one another
+    with pytest.raises(ValueError, match="repeat=3"):
+        prior_candidates(box, 1, 1, 1, torch.Generator(), repeat=3)

@@ -1,4 +1,5 @@
-"""model.rollout_steps: training frames predicted open loop from the model's own predictions."""
+"""model.rollout_steps (training frames predicted open loop from the model's own predictions) and
+model.proprio_loss_weight."""
 import dataclasses
 
 import pytest
@@ -81,3 +82,13 @@ def test_training_reads_longer_windows_and_the_checkpoint_keeps_the_setting(tmp_
     assert batch["frames"].shape[1] == history + 2 and batch["action"].shape[1] == history + 1
     payload = torch.load(tmp_path / "run" / "checkpoints" / "last.pt", weights_only=False)
     assert payload["world_model_config"]["rollout_steps"] == 1
+
+
+def test_proprio_loss_weight_weighs_the_two_parts_whatever_their_widths(tiny_wm_config):
+    z, p, a = window(4)
+    paper = model_with(tiny_wm_config).loss(z, p, a)
+    weighted = model_with(tiny_wm_config, proprio_loss_weight=3.0).loss(z, p, a)
+    e, k = 8, 10  # visual and proprio feature widths of the tiny config
+    torch.testing.assert_close(paper["loss"], (paper["visual_loss"] * e + paper["proprio_loss"] * k) / (e + k))
+    torch.testing.assert_close(weighted["loss"], (weighted["visual_loss"] + 3.0 * weighted["proprio_loss"]) / 4.0)
+    torch.testing.assert_close(weighted["visual_loss"], paper["visual_loss"])  # same weights, same predictions

@@ -35,8 +35,10 @@ from dinowm_rl.planners.base import rollout_returns
 
 
 def prior_candidates(action_spec, batch: int, n: int, horizon: int, generator: torch.Generator,
-                     std: float = 1.0) -> torch.Tensor:
+                     std: float = 1.0, repeat: int = 1) -> torch.Tensor:
     """``(batch, n, horizon, A)`` candidates: N(0, std) tokens clipped to ``action_spec``'s box.
+    ``repeat = r > 1``: each token is one draw of ``A / r`` numbers repeated ``r`` times (with
+    ``r`` the frameskip, one raw action held over the token, as the explorers' data move).
 
     Examples:
         >>> from torchrl.data import Bounded
@@ -45,7 +47,9 @@ def prior_candidates(action_spec, batch: int, n: int, horizon: int, generator: t
         tensor(True)
     """
     low, high = action_spec.space.low.cpu(), action_spec.space.high.cpu()
-    z = std * torch.randn((batch, n, horizon, low.numel()), generator=generator)
+    if low.numel() % repeat:
+        raise ValueError(f"repeat={repeat} does not divide the token size {low.numel()}")
+    z = std * torch.randn((batch, n, horizon, low.numel() // repeat), generator=generator).repeat(1, 1, 1, repeat)
     return torch.maximum(torch.minimum(z, high), low)
 
 
@@ -142,7 +146,8 @@ def agreement_at_starts(model_env, reference_env, make_envs, episodes, n_candida
 
 
 @torch.no_grad()
-def prediction_error_by_step(model_env, make_envs, episodes, steps: int, parallel: int, seed: int) -> dict | None:
+def prediction_error_by_step(model_env, make_envs, episodes, steps: int, parallel: int, seed: int,
+                             repeat: int = 1) -> dict | None:
     """Open-loop latent prediction error against steps ahead, from every episode's start.
 
     One random token sequence per episode (:func:`prior_candidates`, from ``seed``) is rolled out
@@ -150,7 +155,8 @@ def prediction_error_by_step(model_env, make_envs, episodes, steps: int, paralle
     each real frame is encoded as the model would see it. Per step ahead it reports the mean
     squared error of the predicted frame latent (``latent_mse``), the same error of "nothing
     moves" (the start latent, ``copy_start_mse``), and their ratio (``relative``; below 1 the
-    model predicts motion better than not predicting it). ``None`` for a model env without
+    model predicts motion better than not predicting it). ``repeat``: as :func:`prior_candidates`
+    (the frameskip: one raw action held over each token). ``None`` for a model env without
     frame latents (``latest_visual`` / ``encode_observations``).
     """
     if not (hasattr(model_env, "latest_visual") and hasattr(model_env, "encode_observations")):
@@ -166,7 +172,7 @@ def prediction_error_by_step(model_env, make_envs, episodes, steps: int, paralle
             obs = envs.reset(TensorDict({"state": episode_starts(chunk).float()}, batch_size=[len(chunk)]))
             state = model_env.initial_state(obs, episode_goals(chunk))
             first, _ = model_env.encode_observations(obs)
-            tokens = prior_candidates(model_env.action_spec, len(chunk), 1, steps, generator)[:, 0]  # (B, T, A)
+            tokens = prior_candidates(model_env.action_spec, len(chunk), 1, steps, generator, repeat=repeat)[:, 0]
             for t in range(steps):
                 state = model_env.step(state.set("action", tokens[:, t].to(model_env.device)))["next"]
                 for a in model_env.to_env_actions(tokens[:, t].to(model_env.device)).cpu().unbind(1):

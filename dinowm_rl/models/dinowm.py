@@ -28,6 +28,9 @@ class DinoWMOptions(Checked):
     # frames predicted open loop (from the model's own predictions) after the teacher-forced ones in each
     # training window, as planning rolls out; 0: the paper's teacher forcing only
     rollout_steps: int = field(default=0, metadata=NON_NEGATIVE)
+    # 0: the paper's loss, one MSE over every (visual + proprio) feature, so 10 proprio features weigh
+    # little beside hundreds of visual ones; w > 0: (visual MSE + w * proprio MSE) / (1 + w)
+    proprio_loss_weight: float = field(default=0.0, metadata=NON_NEGATIVE)
     # standardize: train and plan on frame latents with zero mean, unit variance per feature dim
     # (fitted on the training frames, saved in the checkpoint); scale: per-feature mean removed, one
     # shared scale for every feature (distances keep their geometry); none: the encoder's latents as they are
@@ -58,7 +61,7 @@ class DinoWMEntry(ModelEntry):
             proprio_emb_dim=options.proprio_emb_dim, depth=options.depth, heads=options.heads,
             dim_head=options.dim_head, mlp_dim=options.mlp_dim, dropout=options.dropout,
             causal_mask=options.causal_mask, predict_residual=options.predict_residual,
-            rollout_steps=options.rollout_steps,
+            rollout_steps=options.rollout_steps, proprio_loss_weight=options.proprio_loss_weight,
         ))
 
     def window_frames(self, model: DinoWorldModel, history: int) -> int:

@@ -34,6 +34,7 @@ class WorldModelConfig:
     causal_mask: bool = True  # frame-level causal attention (False: the paper's "no mask" ablation)
     predict_residual: bool = False  # predict each frame's change: next = current + predictor output
     rollout_steps: int = 0  # extra frames predicted open loop from the model's own predictions in training (0: the paper)
+    proprio_loss_weight: float = 0.0  # 0: every feature weighs alike (the paper); w > 0: loss = (visual + w * proprio) / (1 + w)
 
     @property
     def token_dim(self) -> int:
@@ -147,6 +148,9 @@ class DinoWorldModel(nn.Module):
         # Every patch carries the proprio embedding, so every patch's proprio output is supervised.
         target = target_proprio_emb.detach().unsqueeze(2).expand(-1, -1, pred.shape[2], -1)
         proprio_loss = F.mse_loss(pred[..., e : e + pe], target)
+        w = self.config.proprio_loss_weight
+        if w:  # the two parts weighed by w, whatever their widths
+            return (visual_loss + w * proprio_loss) / (1 + w), visual_loss, proprio_loss
         # Equal to one MSE over the (visual + proprio) feature axis of every token, as the paper.
         return (visual_loss * e + proprio_loss * pe) / (e + pe), visual_loss, proprio_loss
 

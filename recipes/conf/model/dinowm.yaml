@@ -10,5 +10,6 @@ action_emb_dim: 10   # action token embedding width
 proprio_emb_dim: 10  # proprio embedding width
 causal_mask: true    # frame-level causal attention; false: the "no mask" ablation (earlier frames see later ones)
 predict_residual: false   # predict each frame's change (next = current + output); not the paper's
+proprio_loss_weight: 0.0   # 0: one MSE over every feature (the paper); w > 0: (visual MSE + w * proprio MSE) / (1 + w)
 rollout_steps: 0     # frames predicted open loop from its own predictions after the teacher-forced ones, in training; 0: the paper
 latent_norm: none   # none | standardize: per-feature zero mean / unit variance | scale: per-feature mean, one shared scale (fitted on training frames); not the paper's
