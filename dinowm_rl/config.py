@@ -148,6 +148,9 @@ class EvalConfig(Checked):
     # also re-plan every episode with the planning cost's proprio term off (env.alpha=0): how much of the
     # success the encoder's latents carry (`visual_only_success_rate`)
     visual_only: bool = False
+    # recipes/diagnose.py only: also plan in the simulator minimising the model's own cost of the true
+    # frames (the `perfect_predictor` row); slow for large encoders (every planner step encodes frames)
+    perfect_predictor: bool = True
     precision: str = field(default="auto", metadata=one_of("auto", "fp32", "bf16"))  # world-model arithmetic while
     # planning; auto: bf16 where the hardware runs it natively (CUDA, CPUs with avx512_bf16 or AMX), else fp32
     mode: str = field(default="mpc", metadata=one_of("mpc", "open_loop"))  # replan every actions_per_plan tokens,

@@ -73,7 +73,8 @@ def run(cfg: DictConfig) -> dict:
     rows["oracle_same_planner"] = setup.run(setup.planner_in(simulator), f"plan ({name}) in the simulator", simulator)
     rows["oracle_same_planner"]["uses_simulator_state"] = True
     timings["oracle_same_planner_s"] = time.time() - t
-    if hasattr(setup.model_env, "encode_observations"):  # frame latents: plan on true frames, scored by the model
+    if settings.eval.perfect_predictor and hasattr(setup.model_env, "encode_observations"):
+        # frame latents: plan on true frames, scored by the model's own cost
         t = time.time()
         cost = TrueFrameCost(setup.model_env, lambda: pipeline.make_eval_env(settings))
         perfect = simulator_env(settings, setup.payload, cost_fn=cost)

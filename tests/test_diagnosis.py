@@ -179,6 +179,13 @@ def test_diagnose_recipe_end_to_end_on_tiny_sizes(tmp_path):
     assert "| perfect_predictor |" in (tmp_path / "run" / "diagnosis" / "diagnosis.md").read_text()
 
 
+def test_diagnose_can_skip_the_perfect_predictor_row(tmp_path):
+    load_recipe("dinowm").run(tiny_config(tmp_path, "env=point", "stages=[generate,encode,train]"))
+    result = load_recipe("diagnose").run(tiny_config(tmp_path, "env=point", "eval.perfect_predictor=false"))
+    assert "perfect_predictor" not in result["rows"] and math.isnan(result["perfect_predictor_to_oracle_ratio"])
+    assert "| perfect_predictor |" not in (tmp_path / "run" / "diagnosis" / "diagnosis.md").read_text()
+
+
 def test_diagnose_without_a_checkpoint_says_how_to_train(tmp_path):
     from dinowm_rl.errors import CheckpointError
 

@@ -49,6 +49,7 @@ eval:
   video_episodes: 4       # episodes shown in the video
   random_baseline: true   # also run random action tokens on the same episodes
   visual_only: false      # also re-plan with the cost's proprio term off (env.alpha=0): what the latents carry
+  perfect_predictor: true # recipes/diagnose.py: also plan on true frames scored by the model's own cost (slow for large encoders)
   precision: auto         # auto | fp32 | bf16: the world model's arithmetic while planning (auto: bf16 where native)
   mode: mpc               # mpc: replan every actions_per_plan tokens | open_loop: plan once, execute the whole plan
   oracle: true            # also plan in the real simulator (uses simulator state: an upper bound, not the method)
