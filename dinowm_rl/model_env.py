@@ -345,11 +345,13 @@ class DinoWMEnv(ModelBasedEnvBase):
         return td["frame"], td["proprio_normalized"]  # (B, P, E), (B, p)
 
     @torch.no_grad()
-    def initial_state(self, observations: TensorDictBase, goal: TensorDictBase) -> TensorDict:
+    def initial_state(self, observations: TensorDictBase, goal: TensorDictBase | None = None,
+                      encoded_goal: tuple[torch.Tensor, torch.Tensor] | None = None) -> TensorDict:
         """Planning state of a new episode batch from raw ``pixels`` (B, S, S, 3) uint8 and
-        ``proprio`` (B, p) of the first frames and of the goals."""
+        ``proprio`` (B, p) of the first frames and of the goals. ``encoded_goal``: the goals as
+        :meth:`encode_observations` returns them, instead of ``goal`` (to encode a goal once)."""
         visual, proprio = self._encode(observations)
-        goal_visual, goal_proprio = self._encode(goal)
+        goal_visual, goal_proprio = encoded_goal if encoded_goal is not None else self._encode(goal)
         no_actions = visual.new_zeros(visual.shape[0], 0, self.action_spec.shape[-1])
         return self.make_state(visual[:, None], proprio[:, None], no_actions, goal_visual, goal_proprio)
 

@@ -257,3 +257,28 @@ def test_held_candidates_repeat_one_raw_action_over_the_token():
     assert not torch.equal(held[..., 0, :], held[..., 1, :])  # tokens still differ from one another
     with pytest.raises(ValueError, match="repeat=3"):
         prior_candidates(box, 1, 1, 1, torch.Generator(), repeat=3)
+
+
+def test_true_frame_cost_reuses_encoded_goals_with_the_same_costs(tmp_path):
+    """The cached goal encodings give the costs of encoding every goal row afresh."""
+    import numpy as np
+
+    from dinowm_rl import pipeline
+    from dinowm_rl.evaluation.diagnosis import TrueFrameCost
+    from helpers import tiny_settings, train_tiny
+
+    settings = tiny_settings(tmp_path, "env=point")
+    train_tiny(settings)
+    encoder = pipeline.build_encoder(settings)
+    model, payload = pipeline.load_world_model(tmp_path / "run" / "checkpoints" / "last.pt", encoder=encoder)
+    env = pipeline.make_eval_env(settings)
+    model_env = pipeline.make_model_env(payload, model, encoder, env, settings, "cpu")
+    cost = TrueFrameCost(model_env, lambda: pipeline.make_eval_env(settings))
+    rng = np.random.default_rng(0)
+    goals = np.repeat(rng.uniform(-0.5, 0.5, (2, 2)), 3, axis=0)  # two goals, three rows each
+    states = rng.uniform(-0.5, 0.5, (6, 2))
+    cached = cost(goals, states)
+    fresh = model_env.initial_state(cost.observations(states), cost.observations(goals))["goal_distance"].reshape(-1)
+    np.testing.assert_allclose(cached, fresh.double().numpy(), rtol=1e-5, atol=1e-6)
+    assert len(cost._goals) == 2 and np.allclose(cost(goals, states), cached)  # the second call reuses them
+    cost.close(), env.close()

@@ -260,6 +260,7 @@ class TrueFrameCost:
 
     def __init__(self, model_env, make_env):
         self.model_env, self.env = model_env, make_env()
+        self._goals: dict[bytes, tuple[torch.Tensor, torch.Tensor]] = {}  # goal state -> encoded goal
 
     def observations(self, states: np.ndarray) -> TensorDict:
         pixels, proprio = [], []
@@ -272,9 +273,22 @@ class TrueFrameCost:
     @torch.no_grad()
     def __call__(self, goal_states: np.ndarray, states: np.ndarray) -> np.ndarray:
         unique, index = np.unique(np.asarray(goal_states), axis=0, return_inverse=True)
-        goals = self.observations(unique)[torch.as_tensor(index.reshape(-1))]
-        distance = self.model_env.initial_state(self.observations(np.asarray(states)), goals)["goal_distance"]
+        index = torch.as_tensor(index.reshape(-1))
+        observed = self.observations(np.asarray(states))
+        if hasattr(self.model_env, "encode_observations"):  # encode each goal once, then reuse it every step
+            encoded = [self._encoded_goal(goal) for goal in unique]
+            goal = tuple(torch.stack([e[k] for e in encoded])[index.to(encoded[0][k].device)] for k in (0, 1))
+            distance = self.model_env.initial_state(observed, encoded_goal=goal)["goal_distance"]
+        else:
+            distance = self.model_env.initial_state(observed, self.observations(unique)[index])["goal_distance"]
         return distance.reshape(-1).double().cpu().numpy()
+
+    def _encoded_goal(self, goal_state: np.ndarray) -> tuple[torch.Tensor, torch.Tensor]:
+        key = np.ascontiguousarray(goal_state, dtype=np.float64).tobytes()
+        if key not in self._goals:
+            visual, proprio = self.model_env.encode_observations(self.observations(goal_state[None]))
+            self._goals[key] = (visual[0], proprio[0])
+        return self._goals[key]
 
     def close(self) -> None:
         self.env.close()
