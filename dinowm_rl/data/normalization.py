@@ -94,9 +94,9 @@ def fit_latent_normalizer(latents, rows: torch.Tensor, max_frames: int = 4096, b
         count += x.shape[0]
     mean = total / count
     std = ((total_sq / count - mean * mean).clamp_min(0) * count / max(count - 1, 1)).sqrt()
+    if shared_scale:  # one std for every feature: the root of the mean per-feature variance
+        return Normalizer(mean.float(), std.pow(2).mean().sqrt().clamp_min(1e-6).expand_as(std).float().clone())
     # A feature (almost) constant over the fitted frames (a dead ReLU channel) is not blown up by
     # 1 / std should it ever move: its std is floored at 1 % of the mean feature std.
-    if shared_scale:
-        return Normalizer(mean.float(), std.pow(2).mean().sqrt().clamp_min(1e-6).expand_as(std).float().clone())
     floor = max(float(std.mean()) * 1e-2, 1e-6)
     return Normalizer(mean.float(), std.clamp_min(floor).float())

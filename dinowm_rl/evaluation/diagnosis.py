@@ -276,9 +276,9 @@ class TrueFrameCost:
         index = torch.as_tensor(index.reshape(-1))
         observed = self.observations(np.asarray(states))
         if hasattr(self.model_env, "encode_observations"):  # encode each goal once, then reuse it every step
-            encoded = [self._encoded_goal(goal) for goal in unique]
-            goal = tuple(torch.stack([e[k] for e in encoded])[index.to(encoded[0][k].device)] for k in (0, 1))
-            distance = self.model_env.initial_state(observed, encoded_goal=goal)["goal_distance"]
+            visual, proprio = (torch.stack(parts) for parts in zip(*(self._encoded_goal(g) for g in unique)))
+            rows = index.to(visual.device)
+            distance = self.model_env.initial_state(observed, encoded_goal=(visual[rows], proprio[rows]))["goal_distance"]
         else:
             distance = self.model_env.initial_state(observed, self.observations(unique)[index])["goal_distance"]
         return distance.reshape(-1).double().cpu().numpy()

@@ -15,7 +15,7 @@ model, so that none of them names a model's parts:
 
 Batches are TensorDicts ``(B,)`` with ``frames`` ``(B, T, ...)`` (latents or pixels),
 ``proprio`` ``(B, T, p)`` (normalised), ``action`` ``(B, T - 1, A)`` (normalised tokens), where
-``T = window_frames(model)`` is ``H + 1`` unless the entry says otherwise, and,
+``T = window_frames(model, H)`` is ``H + 1`` unless the entry says otherwise, and,
 when the data has one, ``("next", "reward")``.
 """
 from __future__ import annotations

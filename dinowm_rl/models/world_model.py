@@ -120,18 +120,15 @@ class DinoWorldModel(nn.Module):
         loss, visual_loss, proprio_loss = self._frame_losses(pred, visual[:, 1 : h + 1], proprio_emb[:, 1 : h + 1])
         out = {"visual_loss": visual_loss.detach(), "proprio_loss": proprio_loss.detach()}
         if r:
-            e, pe = self.config.emb_dim, self.config.proprio_emb_dim
             history_v, history_p = visual[:, 1:h], proprio_emb[:, 1:h]  # true frames 2..H
-            next_v, next_p = pred[:, -1:, :, :e], pred[:, -1:, 0, e : e + pe]  # predicted frame H+1
+            next_v, next_p = self._latent_of(pred[:, -1:])  # predicted frame H+1
             rollout = []
             for j in range(1, r + 1):
                 history_v = torch.cat([history_v, next_v], 1)[:, -h:]
                 history_p = torch.cat([history_p, next_p], 1)[:, -h:]
-                step = self.predictor(self.tokens(history_v, history_p, action[:, j : j + h]), last_frame_only=True)
-                if self.config.predict_residual:
-                    step = self._add_current(step, history_v[:, -1:], history_p[:, -1:])
+                step = self._next_output(history_v, history_p, action[:, j : j + h])[:, None]  # (B, 1, P, D)
                 rollout.append(self._frame_losses(step, visual[:, h + j : h + j + 1], proprio_emb[:, h + j : h + j + 1])[0])
-                next_v, next_p = step[..., :e], step[:, :, 0, e : e + pe]
+                next_v, next_p = self._latent_of(step)
             rollout_loss = torch.stack(rollout).mean()
             loss = (loss + rollout_loss * r) / (1 + r)
             out["rollout_loss"] = rollout_loss.detach()
@@ -161,16 +158,25 @@ class DinoWorldModel(nn.Module):
         current = torch.cat([visual, proprio_emb.unsqueeze(-2).expand(*visual.shape[:-1], pe)], dim=-1)
         return torch.cat([pred[..., : e + pe] + current.to(pred.dtype), pred[..., e + pe :]], dim=-1)
 
+    def _next_output(self, visual: torch.Tensor, proprio_emb: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+        """The predictor's output for the frame after a history ``(B, T, ...)``: ``(B, P, D)``, with
+        the current frame added under ``predict_residual``."""
+        pred = self.predictor(self.tokens(visual, proprio_emb, action), last_frame_only=True)[:, 0]
+        if self.config.predict_residual:
+            pred = self._add_current(pred, visual[:, -1], proprio_emb[:, -1])
+        return pred
+
+    def _latent_of(self, pred: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Predictor outputs ``(..., P, D)`` as the frame latent ``(..., P, E)`` and proprio embedding
+        ``(..., 10)``; proprio is read from the first patch's slot, as the reference does."""
+        e = self.config.emb_dim
+        return pred[..., :e], pred[..., 0, e : e + self.config.proprio_emb_dim]
+
     def predict_next(
         self, visual: torch.Tensor, proprio_emb: torch.Tensor, action: torch.Tensor
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """Next frame's latent from a history ``(B, T, ...)``, ``T <= H``: ``(B, P, E), (B, 10)``."""
-        pred = self.predictor(self.tokens(visual, proprio_emb, action), last_frame_only=True)[:, 0]
-        if self.config.predict_residual:
-            pred = self._add_current(pred, visual[:, -1], proprio_emb[:, -1])
-        e = self.config.emb_dim
-        # Proprio is read from the first patch's slot, as the reference does.
-        return pred[..., :e], pred[:, 0, e : e + self.config.proprio_emb_dim]
+        return self._latent_of(self._next_output(visual, proprio_emb, action))
 
     def predict_next_shared(self, visual, proprio_emb, action, shared: int) -> tuple[torch.Tensor, torch.Tensor]:
         """:meth:`predict_next` for ``(B, N, T, ...)`` histories whose first ``shared`` frames
@@ -182,5 +188,4 @@ class DinoWorldModel(nn.Module):
         pred = self.predictor.forward_shared_prefix(prefix, suffix.view(b, n, t - shared, *suffix.shape[2:]))
         if self.config.predict_residual:
             pred = self._add_current(pred, visual[:, :, -1], proprio_emb[:, :, -1])
-        e = self.config.emb_dim
-        return pred[..., :e], pred[:, :, 0, e : e + self.config.proprio_emb_dim]
+        return self._latent_of(pred)
