@@ -199,9 +199,7 @@ def evaluate(settings: RunConfig, encoder, device, out: Path, dataset=None, worl
         "plan_seconds": planned["seconds"],
         "checkpoint": str(setup.checkpoint),
         "env": settings.env.name,
-        "encoder": info.name,
-        "encoder_weights": info.weights_id,
-        "encoder_pretrained": info.pretrained,
+        **encoder_fields(info, payload),
         "planner": settings.planner["name"],
         # planner=oracle: success_rate itself is the simulator's (an upper bound, not the method)
         "planner_uses_simulator_state": setup.uses_simulator_state,
@@ -220,6 +218,21 @@ def evaluate(settings: RunConfig, encoder, device, out: Path, dataset=None, worl
         "final_val_loss": payload["epoch_log"][-1]["val_loss"] if payload.get("epoch_log") else None,
         "imagination": imagination,  # decoder=transposed_conv: open-loop errors and image metrics
     }
+
+
+def encoder_fields(info, payload: dict) -> dict:
+    """results.json's encoder keys: the frozen encoder the world model planned on, or, for a model
+    that learns its own encoder from pixels (the baselines), null, with ``model_note`` saying so,
+    because ``encoder.*`` (and the preset note's encoder) played no part in that run."""
+    from dinowm_rl.models.registry import MODELS
+
+    name = payload.get("model_name", "dinowm")
+    if MODELS.get(name).inputs != "pixels":
+        return {"encoder": info.name, "encoder_weights": info.weights_id, "encoder_pretrained": info.pretrained}
+    epochs = len(payload.get("epoch_log") or [])
+    return {"encoder": None, "encoder_weights": None, "encoder_pretrained": False,
+            "model_note": f"model={name} learns its own encoder from pixels, trained from scratch for {epochs} "
+                          f"epochs: the encoder named in preset_note was not used"}
 
 
 def _success_on(episodes: list[dict]) -> float:

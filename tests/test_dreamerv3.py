@@ -28,6 +28,50 @@ def test_training_steps_reduce_the_loss():
     assert last["reconstruction_loss"] < 0.7 * first["reconstruction_loss"] and last["loss"] < first["loss"]
 
 
+def test_the_loss_is_dreamerv3s_summed_reconstruction_and_kl_terms():
+    """The reconstruction error is summed over a frame's pixels and the KL over the categoricals
+    before the free-nats floor: a per-pixel mean or a per-categorical floor (what left the quick
+    model's latent empty) would fail here."""
+    model = DreamerV3WorldModel(frame_size=16, proprio_dim=2, action_dim=3, depth=4, stages=2, rnn_hidden_dim=16,
+                                hidden_dim=16, categoricals=4, classes=4, free_nats=0.05, unimix=0.0)
+    g = torch.Generator().manual_seed(2)
+    pixels = torch.randint(0, 256, (2, 3, 16, 16, 3), dtype=torch.uint8, generator=g)
+    proprio, action = torch.randn(2, 3, 2, generator=g), torch.randn(2, 2, 3, generator=g)
+    torch.manual_seed(0)  # the posterior samples its state: replay the same draws by hand
+    out = model.loss(pixels, proprio, action)
+    torch.manual_seed(0)
+    with torch.no_grad():
+        embeddings = model.embed(pixels, proprio)
+        state, belief = model.initial((2,), "cpu")
+        actions = torch.cat([torch.zeros_like(action[:, :1]), action], 1)
+        kls, features = [], []
+        for i in range(3):
+            prior_logits, _, belief = model.prior(state, belief, actions[:, i])
+            posterior_logits, state = model.posterior(belief, embeddings[:, i])
+            q, p = posterior_logits.softmax(-1), prior_logits.softmax(-1)
+            kls.append((q * (q.log() - p.log())).sum((-1, -2)))  # (B,): summed over the categoricals
+            features.append(torch.cat([state, belief], -1))
+        kl = torch.stack(kls).clamp_min(0.05).mean()
+        decoded = model.decoder(torch.stack(features, 1))
+        squared = (decoded - pixels.movedim(-1, -3).float() / 255).pow(2)
+    per_categorical = torch.stack(kls).mean() / 4
+    assert per_categorical < 0.05 < kl  # a per-categorical floor would have clamped every term
+    assert torch.allclose(out["kl_dynamics"], kl, rtol=1e-4) and torch.allclose(out["kl_representation"], kl, rtol=1e-4)
+    assert torch.allclose(out["kl_loss"], 0.6 * kl, rtol=1e-4)
+    assert torch.allclose(out["reconstruction_loss"], squared.sum((-3, -2, -1)).mean(), rtol=1e-4)
+    assert out["reconstruction_loss"] > 100 * squared.mean()
+
+
+def test_a_checkpoint_of_the_old_loss_is_refused_with_the_reason():
+    from dinowm_rl.models.registry import MODELS
+
+    config = dict(tiny_model().dims)
+    config.pop("kl_dynamics")
+    config.update(kl_alpha=0.8, free_bits=1.0)
+    with pytest.raises(ConfigError, match="Retrain"):
+        MODELS.get("dreamerv3").from_config(config)
+
+
 def test_model_env_passes_check_env_specs():
     check_env_specs(DreamerV3Env(tiny_model(), observer=None, low=-torch.ones(3), high=torch.ones(3)))
 
@@ -80,5 +124,8 @@ def test_trains_and_plans_through_the_recipe_and_rebuilds_from_its_checkpoint(tm
     assert payload["model_name"] == "dreamerv3" and payload["world_model_config"]["categoricals"] == 4
     assert "val_kl_loss" in payload["epoch_log"][-1]
     assert results["n_episodes"] == 2 and 0 <= results["success_rate"] <= 1
+    # it learns its own encoder: results.json does not claim the preset's frozen encoder
+    assert results["encoder"] is None and results["encoder_pretrained"] is False
+    assert "model=dreamerv3 learns its own encoder" in results["model_note"]
     again = recipe.run(tiny_config(tmp_path, *overrides, "stages=[evaluate]", drop=DINOWM_SIZES))
     assert again["episodes"] == results["episodes"]

@@ -143,6 +143,38 @@ def test_trains_and_plans_through_the_recipe_and_rebuilds_from_its_checkpoint(tm
     assert again["episodes"] == results["episodes"]
 
 
+def test_codes_stop_moving_after_restart_until_steps_and_the_count_survives_a_checkpoint():
+    """Restarts rename tokens under the transformer: after `restart_until` training steps the
+    codebook only moves by its gradient, and a resumed model keeps counting from its checkpoint."""
+    def build():
+        torch.manual_seed(0)
+        return IrisWorldModel(frame_size=16, action_dim=2, history=2, grid=2, codes=32, code_dim=8, channels=8,
+                              dim=16, depth=1, heads=2, restart_dead_codes=1, restart_until=3).train()
+
+    model = build()
+    g = torch.Generator().manual_seed(0)
+    pixels = torch.randint(0, 256, (4, 3, 16, 16, 3), dtype=torch.uint8, generator=g)
+    action = torch.randn(4, 2, 2, generator=g)
+    moved = []
+    with torch.no_grad():
+        for _ in range(5):
+            before = model.codebook.weight.clone()
+            model.loss(pixels, action)
+            moved.append(not torch.equal(model.codebook.weight, before))
+    assert moved == [True, True, True, False, False]
+    assert int(model._training_steps) == 5
+    resumed = build()
+    resumed.load_state_dict(model.state_dict())
+    assert int(resumed._training_steps) == 5
+    with torch.no_grad():
+        before = resumed.codebook.weight.clone()
+        resumed.loss(pixels, action)
+    assert torch.equal(resumed.codebook.weight, before)
+    old = {k: v for k, v in model.state_dict().items() if k != "_training_steps"}  # an older checkpoint
+    resumed.load_state_dict(old)
+    assert int(resumed._training_steps) == 0
+
+
 def test_codes_no_frame_uses_are_restarted_onto_encoder_vectors():
     """A plain VQ collapsed to one code on PushT quick; every `restart_dead_codes` training steps
     the unused codes move onto this batch's encoder vectors, the used ones stay."""

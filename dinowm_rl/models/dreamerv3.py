@@ -3,9 +3,17 @@
 Built from TorchRL's DreamerV3 pieces (``torchrl.modules.models.model_based``):
 ``DreamerV3ImageEncoder`` and ``DreamerV3ImageDecoder`` (RMS-normalised conv stacks),
 ``RSSMPriorV3`` (GRU belief + categorical prior) and ``RSSMPosteriorV3`` (categorical posterior
-from the belief and the observation embedding), and ``torchrl.objectives.categorical_kl_balanced``
-(KL balancing with free bits). Trained reward-free on the same windows: reconstruction of every
-frame from ``[stochastic state, belief]`` plus the balanced KL between posterior and prior.
+from the belief and the observation embedding), and ``torchrl.objectives.categorical_kl_terms``
+(DreamerV3's dynamics and representation KL terms, free nats on the KL summed over the
+categoricals, 1 % uniform mix). Trained reward-free on the same windows, with DreamerV3's loss
+scales: the squared reconstruction error of every frame from ``[stochastic state, belief]``,
+summed over its pixels, plus ``0.5 * dynamics + 0.1 * representation`` KL.
+
+The sums are DreamerV3's. An earlier version of this module took the per-pixel *mean* of the
+reconstruction error, which weighs it 3 x 64 x 64 = 12 288 times less against the KL than
+DreamerV3 does at 64 px, and floored each categorical's KL separately
+(``categorical_kl_balanced``), which leaves the prior without gradient while every categorical
+sits below the floor (docs/configs.md, ``model=dreamerv3``).
 
 What had to be added, and why: TorchRL's ``DreamerV3ModelLoss`` expects a reward head and its
 own key layout around a collector's tensordicts; here there is no reward, so the two loss terms
@@ -27,9 +35,9 @@ from torch import nn
 from torchrl.data import Composite, Unbounded
 from torchrl.modules.models.model_based import (DreamerV3ImageDecoder, DreamerV3ImageEncoder, RSSMPosteriorV3,
                                                 RSSMPriorV3)
-from torchrl.objectives.dreamer_v3 import categorical_kl_balanced
+from torchrl.objectives.dreamer_v3 import categorical_kl_terms
 
-from dinowm_rl.config import POSITIVE, Checked, check_that
+from dinowm_rl.config import NON_NEGATIVE, POSITIVE, Checked, check_that
 from dinowm_rl.errors import ConfigError
 from dinowm_rl.models.latent_goal_env import LatentGoalEntry, LatentGoalEnv
 from dinowm_rl.models.registry import ModelDims
@@ -46,8 +54,10 @@ class DreamerV3Options(Checked):
     hidden_dim: int = field(default=256, metadata=POSITIVE)  # prior / posterior MLP width
     categoricals: int = field(default=16, metadata=POSITIVE)  # stochastic state: categoricals x classes
     classes: int = field(default=16, metadata=POSITIVE)
-    kl_alpha: float = field(default=0.8, metadata=check_that(lambda v: 0 <= v <= 1, "in [0, 1]"))  # KL balancing
-    free_bits: float = field(default=1.0, metadata=check_that(lambda v: v >= 0, ">= 0"))  # nats per categorical
+    kl_dynamics: float = field(default=0.5, metadata=NON_NEGATIVE)  # weight of KL(sg(posterior) || prior)
+    kl_representation: float = field(default=0.1, metadata=NON_NEGATIVE)  # weight of KL(posterior || sg(prior))
+    free_nats: float = field(default=1.0, metadata=NON_NEGATIVE)  # floor of the KL summed over the categoricals
+    unimix: float = field(default=0.01, metadata=check_that(lambda v: 0 <= v < 1, "in [0, 1)"))  # uniform mix
 
 
 def check_frame_size(stages: int, frame_size: int) -> None:
@@ -65,17 +75,19 @@ class DreamerV3WorldModel(nn.Module):
         ...                          rnn_hidden_dim=8, hidden_dim=8, categoricals=2, classes=3)
         >>> out = wm.loss(torch.zeros(2, 3, 16, 16, 3, dtype=torch.uint8), torch.zeros(2, 3, 2), torch.zeros(2, 2, 3))
         >>> sorted(out)
-        ['kl_loss', 'loss', 'reconstruction_loss']
+        ['kl_dynamics', 'kl_loss', 'kl_representation', 'loss', 'reconstruction_loss']
     """
 
     def __init__(self, frame_size: int, proprio_dim: int, action_dim: int, depth: int = 16, stages: int = 4,
                  rnn_hidden_dim: int = 256, hidden_dim: int = 256, categoricals: int = 16, classes: int = 16,
-                 kl_alpha: float = 0.8, free_bits: float = 1.0):
+                 kl_dynamics: float = 0.5, kl_representation: float = 0.1, free_nats: float = 1.0,
+                 unimix: float = 0.01):
         super().__init__()
         check_frame_size(stages, frame_size)
         self.dims = dict(frame_size=frame_size, proprio_dim=proprio_dim, action_dim=action_dim, depth=depth,
                          stages=stages, rnn_hidden_dim=rnn_hidden_dim, hidden_dim=hidden_dim,
-                         categoricals=categoricals, classes=classes, kl_alpha=kl_alpha, free_bits=free_bits)
+                         categoricals=categoricals, classes=classes, kl_dynamics=kl_dynamics,
+                         kl_representation=kl_representation, free_nats=free_nats, unimix=unimix)
         mults = tuple(range(1, stages + 1))
         self.encoder = DreamerV3ImageEncoder(depth=depth, mults=mults)
         with torch.no_grad():
@@ -83,12 +95,15 @@ class DreamerV3WorldModel(nn.Module):
         self.stoch = categoricals * classes
         self.categoricals, self.classes = categoricals, classes
         self.prior = RSSMPriorV3(hidden_dim=hidden_dim, rnn_hidden_dim=rnn_hidden_dim, num_categoricals=categoricals,
-                                 num_classes=classes, action_dim=action_dim)
+                                 num_classes=classes, action_dim=action_dim, unimix=unimix)
         self.posterior = RSSMPosteriorV3(hidden_dim=hidden_dim, num_categoricals=categoricals, num_classes=classes,
-                                         rnn_hidden_dim=rnn_hidden_dim, obs_embed_dim=embed + proprio_dim)
+                                         rnn_hidden_dim=rnn_hidden_dim, obs_embed_dim=embed + proprio_dim,
+                                         unimix=unimix)
         self.decoder = DreamerV3ImageDecoder(self.stoch + rnn_hidden_dim, (3, frame_size, frame_size), depth=depth,
                                              mults=mults, num_blocks=1)
-        self.rnn_hidden_dim, self.kl_alpha, self.free_bits = rnn_hidden_dim, kl_alpha, free_bits
+        self.rnn_hidden_dim = rnn_hidden_dim
+        self.kl_dynamics, self.kl_representation, self.free_nats, self.unimix = (kl_dynamics, kl_representation,
+                                                                                 free_nats, unimix)
 
     def embed(self, pixels: torch.Tensor, proprio: torch.Tensor) -> torch.Tensor:
         """``(..., S, S, 3)`` uint8 frames and normalised proprio -> observation embeddings."""
@@ -108,21 +123,32 @@ class DreamerV3WorldModel(nn.Module):
         return logits.softmax(-1).flatten(-2)
 
     def loss(self, pixels: torch.Tensor, proprio: torch.Tensor, action: torch.Tensor) -> dict[str, torch.Tensor]:
-        """Reconstruction + balanced KL over a window ``(B, H+1, ...)`` with ``H`` action tokens."""
+        """DreamerV3's reward-free loss over a window ``(B, H+1, ...)`` with ``H`` action tokens.
+
+        ``reconstruction_loss`` is the squared error summed over a frame's pixels (in [0, 1]) and
+        averaged over frames; ``kl_loss`` is ``kl_dynamics * dynamics + kl_representation *
+        representation``, each KL summed over the categoricals, floored at ``free_nats`` and
+        averaged over frames.
+        """
         b, t = pixels.shape[:2]
         embeddings = self.embed(pixels, proprio)  # (B, H+1, e)
         state, belief = self.initial((b,), pixels.device)
         actions = torch.cat([torch.zeros_like(action[:, :1]), action], 1)  # no action before the first frame
-        features, kl = [], 0.0
+        features, priors, posteriors = [], [], []
         for i in range(t):
             prior_logits, _, belief = self.prior(state, belief, actions[:, i])
             posterior_logits, state = self.posterior(belief, embeddings[:, i])
-            kl = kl + categorical_kl_balanced(posterior_logits, prior_logits, self.kl_alpha, self.free_bits)
+            priors.append(prior_logits)
+            posteriors.append(posterior_logits)
             features.append(torch.cat([state, belief], -1))
+        dynamics, representation = categorical_kl_terms(torch.stack(posteriors, 1), torch.stack(priors, 1),
+                                                        self.free_nats, self.unimix)
+        kl = self.kl_dynamics * dynamics + self.kl_representation * representation
         decoded = self.decoder(torch.stack(features, 1))  # (B, H+1, 3, S, S)
-        reconstruction = F.mse_loss(decoded, pixels.movedim(-1, -3).float() / 255.0)
-        kl = kl / t
-        return {"loss": reconstruction + kl, "reconstruction_loss": reconstruction.detach(), "kl_loss": kl.detach()}
+        target = pixels.movedim(-1, -3).float() / 255.0
+        reconstruction = (decoded - target).pow(2).sum((-3, -2, -1)).mean()
+        return {"loss": reconstruction + kl, "reconstruction_loss": reconstruction.detach(), "kl_loss": kl.detach(),
+                "kl_dynamics": dynamics.detach(), "kl_representation": representation.detach()}
 
 
 class DreamerV3Env(LatentGoalEnv):
@@ -203,7 +229,17 @@ class DreamerV3Entry(LatentGoalEntry):
     def build(self, options: DreamerV3Options, dims: ModelDims, history: int) -> DreamerV3WorldModel:
         return DreamerV3WorldModel(dims.frame_shape[0], dims.proprio_dim, dims.action_dim, options.depth,
                                    options.stages, options.rnn_hidden_dim, options.hidden_dim, options.categoricals,
-                                   options.classes, options.kl_alpha, options.free_bits)
+                                   options.classes, options.kl_dynamics, options.kl_representation,
+                                   options.free_nats, options.unimix)
+
+    def from_config(self, config: dict) -> DreamerV3WorldModel:
+        stale = sorted({"kl_alpha", "free_bits"} & set(config))
+        if stale:
+            raise ConfigError(f"this dreamerv3 checkpoint's world_model_config has {stale}: it was trained with the "
+                              "per-pixel-mean reconstruction and per-categorical free bits that left its latent "
+                              "empty (docs/configs.md, model=dreamerv3). Retrain it; its settings cannot be "
+                              "carried over.")
+        return super().from_config(config)
 
     def check_frames(self, options: DreamerV3Options, frame_size: int) -> None:
         check_frame_size(options.stages, frame_size)

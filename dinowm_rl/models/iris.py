@@ -48,6 +48,7 @@ class IrisOptions(Checked):
     commitment: float = field(default=0.25, metadata=POSITIVE)  # VQ commitment weight
     normalized_codes: bool = True  # l2-normalised codes and encoder vectors (cosine VQ)
     restart_dead_codes: int = field(default=20, metadata=NON_NEGATIVE)  # steps between restarts of unused codes (0: never)
+    restart_until: int = field(default=200, metadata=NON_NEGATIVE)  # training steps after which codes stop moving (0: never stop)
 
     def check(self) -> None:
         if self.dim % self.heads:
@@ -123,17 +124,22 @@ class IrisWorldModel(nn.Module):
 
     def __init__(self, frame_size: int, action_dim: int, history: int, grid: int = 4, codes: int = 512,
                  code_dim: int = 64, channels: int = 32, dim: int = 128, depth: int = 2, heads: int = 4,
-                 commitment: float = 0.25, normalized_codes: bool = True, restart_dead_codes: int = 20):
+                 commitment: float = 0.25, normalized_codes: bool = True, restart_dead_codes: int = 20,
+                 restart_until: int = 200):
         super().__init__()
         self.dims = dict(frame_size=frame_size, action_dim=action_dim, history=history, grid=grid, codes=codes,
                          code_dim=code_dim, channels=channels, dim=dim, depth=depth, heads=heads, commitment=commitment,
-                         normalized_codes=normalized_codes, restart_dead_codes=restart_dead_codes)
+                         normalized_codes=normalized_codes, restart_dead_codes=restart_dead_codes,
+                         restart_until=restart_until)
         c, self.k, self.history, self.commitment = channels, grid * grid, history, commitment
         self.normalized_codes, self.restart_dead_codes = normalized_codes, restart_dead_codes
+        self.restart_until = restart_until
         # training steps' code counts since the last restart of unused codes (not saved: a resumed
         # run starts a fresh count)
         self.register_buffer("_code_counts", torch.zeros(codes), persistent=False)
         self._counted_steps = 0
+        # training steps taken (saved, so a resumed run stops restarting codes at the same step)
+        self.register_buffer("_training_steps", torch.zeros((), dtype=torch.long))
         self.encoder = nn.Sequential(
             nn.Conv2d(3, c, 4, stride=2, padding=1), nn.ReLU(), nn.Conv2d(c, c, 4, stride=2, padding=1), nn.ReLU(),
             nn.Conv2d(c, code_dim, 3, padding=1), nn.AdaptiveAvgPool2d(grid))
@@ -257,7 +263,9 @@ class IrisWorldModel(nn.Module):
         b, t = pixels.shape[:2]
         z = self._encode(pixels.flatten(0, 1))  # (B*(H+1), K, d)
         ids = self._quantise(z.detach())
-        if self.training and self.restart_dead_codes and self._restart_unused_codes(ids, z.detach()):
+        if self.training:
+            self._training_steps += 1
+        if self._restarting() and self._restart_unused_codes(ids, z.detach()):
             ids = self._quantise(z.detach())  # some codes moved: quantise against the new codebook
         q = self.code_vectors(ids)
         vq = F.mse_loss(q, z.detach()) + self.commitment * F.mse_loss(z, q.detach())
@@ -277,6 +285,20 @@ class IrisWorldModel(nn.Module):
         perplexity = torch.exp(-(share * share.clamp_min(1e-12).log()).sum())
         return {"loss": loss, "reconstruction_loss": reconstruction.detach(), "vq_loss": vq.detach(),
                 "token_loss": prediction.detach(), "token_accuracy": accuracy.detach(), "code_perplexity": perplexity}
+
+    def _restarting(self) -> bool:
+        """Whether this training step may restart unused codes: only in the first ``restart_until``
+        steps. A restart renames the tokens of every frame whose encoder vector a moved code now
+        matches best, so the transformer's targets change under it; restarting for the whole run
+        (every 20 steps, hundreds of codes) held its next-token accuracy at 0.05 on PushT quick
+        after two epochs, where frames one step apart share 86 % of their tokens."""
+        return (self.training and bool(self.restart_dead_codes)
+                and (not self.restart_until or int(self._training_steps) <= self.restart_until))
+
+    def _load_from_state_dict(self, state_dict, prefix, *args, **kwargs):
+        # checkpoints written before the step count was saved: count from 0
+        state_dict.setdefault(prefix + "_training_steps", torch.zeros((), dtype=torch.long))
+        super()._load_from_state_dict(state_dict, prefix, *args, **kwargs)
 
     @torch.no_grad()
     def _restart_unused_codes(self, ids: torch.Tensor, z: torch.Tensor) -> bool:
@@ -393,7 +415,8 @@ class IrisEntry(LatentGoalEntry):
     def build(self, options: IrisOptions, dims: ModelDims, history: int) -> IrisWorldModel:
         return IrisWorldModel(dims.frame_shape[0], dims.action_dim, history, options.grid, options.codes,
                               options.code_dim, options.channels, options.dim, options.depth, options.heads,
-                              options.commitment, options.normalized_codes, options.restart_dead_codes)
+                              options.commitment, options.normalized_codes, options.restart_dead_codes,
+                              options.restart_until)
 
     def loss(self, model: IrisWorldModel, batch: TensorDictBase) -> dict[str, torch.Tensor]:
         return model.loss(batch["frames"], batch["action"])

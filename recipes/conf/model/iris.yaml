@@ -12,3 +12,4 @@ heads: 4
 commitment: 0.25
 normalized_codes: true    # l2-normalised codes and encoder vectors (cosine VQ, as ViT-VQGAN)
 restart_dead_codes: 20    # every 20 training steps, codes no frame used move onto encoder vectors (0: never); plain VQ collapsed to one code on PushT quick
+restart_until: 200         # ... but only in the first 200 training steps: a restart renames tokens, so later ones scramble the transformer's targets (0: never stop)
