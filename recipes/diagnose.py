@@ -11,7 +11,8 @@ On the episodes of ``eval.seed`` it plans with the configured planner
   class, options, action tokens, cost and sampling seeds; ORACLE, it reads simulator state),
 * in the real simulator again, but minimising the *model's own* latent cost of the true frames
   (:class:`~dinowm_rl.evaluation.diagnosis.TrueFrameCost`): a perfect predictor with this
-  encoder, ``env.alpha`` and planner (``perfect_predictor``; models with frame latents only),
+  encoder, ``env.alpha`` and planner (``perfect_predictor``; for the baselines, their own encoder
+  and latent distance),
 
 beside random actions and doing nothing, and measures how well the model's planning cost ranks
 the planner's first-iteration candidates compared with the simulator's (Spearman rank
@@ -73,8 +74,9 @@ def run(cfg: DictConfig) -> dict:
     rows["oracle_same_planner"] = setup.run(setup.planner_in(simulator), f"plan ({name}) in the simulator", simulator)
     rows["oracle_same_planner"]["uses_simulator_state"] = True
     timings["oracle_same_planner_s"] = time.time() - t
-    if settings.eval.perfect_predictor and hasattr(setup.model_env, "encode_observations"):
-        # frame latents: plan on true frames, scored by the model's own cost
+    if settings.eval.perfect_predictor:
+        # plan on true frames, scored by the model's own cost (any model env: the baselines encode
+        # the true frames through their initial_state)
         t = time.time()
         cost = TrueFrameCost(setup.model_env, lambda: pipeline.make_eval_env(settings))
         perfect = simulator_env(settings, setup.payload, cost_fn=cost)

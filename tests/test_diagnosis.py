@@ -17,7 +17,7 @@ from dinowm_rl.planners.base import SequencePlanner
 from dinowm_rl.planners.icem import ICEMPlanner
 from dinowm_rl.planners.oracle import OracleConfig, SimulatorCEM
 from dinowm_rl.simulator_env import SimulatorModelEnv
-from helpers import load_recipe, tiny_config
+from helpers import DINOWM_SIZES, load_recipe, tiny_config
 
 
 def _point_sim(**kwargs):
@@ -184,6 +184,19 @@ def test_diagnose_can_skip_the_perfect_predictor_row(tmp_path):
     result = load_recipe("diagnose").run(tiny_config(tmp_path, "env=point", "eval.perfect_predictor=false"))
     assert "perfect_predictor" not in result["rows"] and math.isnan(result["perfect_predictor_to_oracle_ratio"])
     assert "| perfect_predictor |" not in (tmp_path / "run" / "diagnosis" / "diagnosis.md").read_text()
+
+
+def test_diagnose_plans_a_pixel_baseline_on_true_frames_through_its_own_latent(tmp_path):
+    """The baselines have no frame latents: their perfect-predictor row scores the true frames
+    with their own initial_state (encoder and latent distance to the goal)."""
+    sizes = ["env=point", "model=dreamerv3", "model.depth=4", "model.stages=2", "model.rnn_hidden_dim=16",
+             "model.hidden_dim=16", "model.categoricals=4", "model.classes=4", "eval.video_episodes=0"]
+    load_recipe("dinowm").run(tiny_config(tmp_path, *sizes, "stages=[generate,train]", drop=DINOWM_SIZES))
+    result = load_recipe("diagnose").run(tiny_config(tmp_path, *sizes, drop=DINOWM_SIZES))
+    assert result["rows"]["perfect_predictor"]["uses_simulator_state"] is True
+    episodes = result["episodes"]["perfect_predictor"]
+    assert len(episodes) == 2 and all(e["final_latent_distance"] >= 0 for e in episodes)
+    assert result["prediction_error"] is None  # no frame latents to compare
 
 
 def test_diagnose_without_a_checkpoint_says_how_to_train(tmp_path):
