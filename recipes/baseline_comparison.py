@@ -100,7 +100,10 @@ def run(models: list[str], envs: list[str], overrides: list[str] = (), finished_
         if not first:  # random, do-nothing and oracle rows do not depend on the model
             row += ["eval.oracle=false", "eval.random_baseline=false"]
         if finished_only:
-            results = finished_results(cell_out, result_config(compose_config(row)))
+            # a cell another call ran first also computed the reference rows: its model's figures are the same
+            configs = [row] if first else [row, cell_overrides(model, env)]
+            results = next(filter(None, (finished_results(cell_out, result_config(compose_config(c)))
+                                         for c in configs)), None)
             log.info("cell %d/%d: model=%s env=%s: %s", i + 1, len(cells), model, env,
                      "finished" if results else "not finished, left out")
             if results:

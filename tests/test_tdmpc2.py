@@ -140,6 +140,10 @@ def test_baseline_comparison_writes_models_by_envs_with_the_reference_rows(tmp_p
     assert stages == [] and partial[:2] == rows[:2]  # nothing run; the iris cell was never run: "-"
     assert partial[2]["row"] == "iris" and partial[2].get("point") is None
     assert "| iris | - | - |" in (tmp_path / "cmp" / "baseline_comparison.md").read_text()
+    # tables filled by separate calls: dinowm's cell ran first (with the reference rows), and
+    # still counts as finished when another model comes first; tdmpc2's ran without them
+    swapped = recipe.run(["tdmpc2", "dinowm"], ["point"], overrides, finished_only=True)
+    assert stages == [] and swapped[1] == rows[0] and swapped[0].get("point") is None
     assert recipe.run(["dinowm", "tdmpc2"], ["point"], [*overrides, "planner.optim_steps=3"])
     assert stages == [["evaluate"], ["evaluate"]]
     # a training setting changed: both cells retrain, their earlier checkpoints kept aside
