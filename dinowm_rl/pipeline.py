@@ -548,7 +548,7 @@ def load_world_model(path: str | Path, device="cpu", encoder: FrozenEncoder | No
             f"checkpoint {str(path)!r} was trained on encoder latents {trained_on}, but the config gives {now}; "
             f"set encoder.name/encoder.weights/encoder.resolution (and the encoder's options) to match it."
         )
-    entry = MODELS.get(payload.get("model_name", "dinowm"))
+    entry = checkpoint_entry(payload)
     model = entry.from_config(payload["world_model_config"])
     try:
         model.load_state_dict(payload["model"])
@@ -557,9 +557,14 @@ def load_world_model(path: str | Path, device="cpu", encoder: FrozenEncoder | No
     return model.to(device).eval(), payload
 
 
+def checkpoint_entry(payload: dict):
+    """The `MODELS` entry that trained a checkpoint (checkpoints from before the baselines: ``dinowm``)."""
+    return MODELS.get(payload.get("model_name", "dinowm"))
+
+
 def make_model_env(payload: dict, model, encoder: FrozenEncoder | None, env, cfg: RunConfig, device):
     """The checkpoint's model as the env planners plan in, reading ``env``'s observations."""
-    entry = MODELS.get(payload.get("model_name", "dinowm"))
+    entry = checkpoint_entry(payload)
     action_norm, proprio_norm = (Normalizer.from_dict(payload["normalizers"][k]) for k in ("action", "proprio"))
     fs = cfg.env.frameskip
     latent_norm = payload["normalizers"].get("latent")  # model.latent_norm=standardize or scale

@@ -163,6 +163,7 @@ def evaluate(settings: RunConfig, encoder, device, out: Path, dataset=None, worl
     start = score_start_states(episodes, probe)  # the "do nothing" row
     data_spec = dataset.spec.to_dict() if dataset is not None else payload.get("dataset", {})
     info = encoder.info
+    trained_epochs = len(payload.get("epoch_log") or [])  # model presets may give a baseline fewer
     headline = {}
     if probe.metric == "chamfer":  # particle and rope envs: the paper reports the mean chamfer distance
         for name, r in (("", planned), ("random_", random), ("do_nothing_", start), ("oracle_", oracle)):
@@ -199,7 +200,7 @@ def evaluate(settings: RunConfig, encoder, device, out: Path, dataset=None, worl
         "plan_seconds": planned["seconds"],
         "checkpoint": str(setup.checkpoint),
         "env": settings.env.name,
-        **encoder_fields(info, payload),
+        **encoder_fields(info, payload, trained_epochs),
         "planner": settings.planner["name"],
         # planner=oracle: success_rate itself is the simulator's (an upper bound, not the method)
         "planner_uses_simulator_state": setup.uses_simulator_state,
@@ -214,25 +215,22 @@ def evaluate(settings: RunConfig, encoder, device, out: Path, dataset=None, worl
                   "dataset_episodes_moving_object": dataset.meta.get("episodes_moving_object") if dataset else None,
                   "eval_budget_env_steps": ev.budget, "goal_offset": settings.env.goal_offset,
                   # epochs the checkpoint was trained for (model presets may give a baseline fewer)
-                  "trained_epochs": len(payload.get("epoch_log") or [])},
+                  "trained_epochs": trained_epochs},
         "final_val_loss": payload["epoch_log"][-1]["val_loss"] if payload.get("epoch_log") else None,
         "imagination": imagination,  # decoder=transposed_conv: open-loop errors and image metrics
     }
 
 
-def encoder_fields(info, payload: dict) -> dict:
+def encoder_fields(info, payload: dict, trained_epochs: int) -> dict:
     """results.json's encoder keys: the frozen encoder the world model planned on, or, for a model
     that learns its own encoder from pixels (the baselines), null, with ``model_note`` saying so,
     because ``encoder.*`` (and the preset note's encoder) played no part in that run."""
-    from dinowm_rl.models.registry import MODELS
-
-    name = payload.get("model_name", "dinowm")
-    if MODELS.get(name).inputs != "pixels":
+    entry = pipeline.checkpoint_entry(payload)
+    if entry.inputs != "pixels":
         return {"encoder": info.name, "encoder_weights": info.weights_id, "encoder_pretrained": info.pretrained}
-    epochs = len(payload.get("epoch_log") or [])
     return {"encoder": None, "encoder_weights": None, "encoder_pretrained": False,
-            "model_note": f"model={name} learns its own encoder from pixels, trained from scratch for {epochs} "
-                          f"epochs: the encoder named in preset_note was not used"}
+            "model_note": f"model={entry.name} learns its own encoder from pixels, trained from scratch for "
+                          f"{trained_epochs} epochs: the encoder named in preset_note was not used"}
 
 
 def _success_on(episodes: list[dict]) -> float:

@@ -236,9 +236,8 @@ class DreamerV3Entry(LatentGoalEntry):
         stale = sorted({"kl_alpha", "free_bits"} & set(config))
         if stale:
             raise ConfigError(f"this dreamerv3 checkpoint's world_model_config has {stale}: it was trained with the "
-                              "per-pixel-mean reconstruction and per-categorical free bits that left its latent "
-                              "empty (docs/configs.md, model=dreamerv3). Retrain it; its settings cannot be "
-                              "carried over.")
+                              "earlier loss (per-pixel-mean reconstruction, free bits per categorical; "
+                              "docs/configs.md, model=dreamerv3). Retrain it; its settings cannot be carried over.")
         return super().from_config(config)
 
     def check_frames(self, options: DreamerV3Options, frame_size: int) -> None:
