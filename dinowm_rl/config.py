@@ -131,6 +131,10 @@ class TrainConfig(Checked):
     logger: str = field(default="csv", metadata=one_of("csv", "tensorboard", "wandb", "mlflow", "none"))  # torchrl logger
     precision: str = field(default="fp32", metadata=one_of("fp32", "bf16"))  # autocast of the loss's forward
     compile: bool = False  # torch.compile the predictor (in place: checkpoints keep their keys)
+    # world models trained on the same data and split, member i from its own init / batch-order seed; planning
+    # scores every candidate in all of them (EnsembleModelEnv). Member 0 is checkpoints/last.pt, member i > 0
+    # checkpoints/member<i>/last.pt; 1: one model, as before
+    ensemble: int = field(default=1, metadata=POSITIVE)
 
 
 @dataclass
@@ -164,6 +168,9 @@ class EvalConfig(Checked):
     planning_cost: str = field(default="final", metadata=one_of("final", "horizon_sum"))
     horizon_to_budget: bool = True  # MPC plans never look past the budget: horizon = min(planner.horizon, tokens left)
     checkpoint: str | None = None  # world model to plan with when `train` is not a stage
+    # with train.ensemble > 1: a candidate's cost is the members' mean normalised goal distance plus
+    # pessimism x their std (their disagreement); 0 ranks by the mean
+    pessimism: float = field(default=0.0, metadata=NON_NEGATIVE)
 
 
 @dataclass

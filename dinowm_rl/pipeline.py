@@ -101,6 +101,14 @@ def preflight(cfg: RunConfig) -> None:
         check_checkpoint_matches(last, cfg, for_resume=True)
     if "train" not in stages and "evaluate" in stages:
         check_checkpoint_matches(checkpoint_path(cfg), cfg, for_resume=False)
+        for i in range(1, cfg.train.ensemble):  # the ensemble's other members sit beside member 0
+            member = member_checkpoint(checkpoint_path(cfg), i)
+            if not member.is_file():
+                raise ConfigError(
+                    f"config key 'train.ensemble'={cfg.train.ensemble} plans with {cfg.train.ensemble} world models, "
+                    f"but member {i} is missing ({member}); train them with the same train.ensemble, or set "
+                    f"train.ensemble to the number trained.")
+            check_checkpoint_matches(member, cfg, for_resume=False)
     _creatable(out, "out_dir")  # all checks passed: now create
     mark_owned(out, RUN_KIND)
     _creatable(data_dir.parent, "data.dir")
@@ -373,9 +381,29 @@ def fit_normalizers(dataset: TrajectoryDataset, train_episodes: torch.Tensor) ->
 
 
 # -- model ---------------------------------------------------------------------------------------
+#: member i of an ensemble (``train.ensemble``) starts from seed ``seed + ENSEMBLE_SEED_STRIDE * i``
+ENSEMBLE_SEED_STRIDE = 7919
+
+
+def member_checkpoint(checkpoint: str | Path, member: int) -> Path:
+    """Where ensemble member ``member`` is saved, given member 0's ``last.pt``: beside it, in
+    ``member<i>/`` (member 0 is ``checkpoint`` itself).
+
+    Examples:
+        >>> member_checkpoint("runs/x/checkpoints/last.pt", 2).as_posix()
+        'runs/x/checkpoints/member2/last.pt'
+    """
+    checkpoint = Path(checkpoint)
+    return checkpoint if member == 0 else checkpoint.parent / f"member{member}" / checkpoint.name
+
+
 def train_world_model(cfg: RunConfig, dataset: TrajectoryDataset, latents, splits: Splits,
-                      encoder: FrozenEncoder, device, world: World | None = None) -> Trainer:
+                      encoder: FrozenEncoder, device, world: World | None = None, member: int = 0) -> Trainer:
     """Train (or resume) the configured `MODELS` entry; checkpoints land in ``${out_dir}/checkpoints``.
+
+    ``member`` > 0: ensemble member ``member`` (``train.ensemble``), on the same data, split and
+    normalisers, from seed ``seed + ENSEMBLE_SEED_STRIDE * member`` (initialisation and batch order),
+    saved in ``checkpoints/member<i>/`` and logged under ``logs/train-member<i>``.
 
     ``latents`` feed latent-space models; pixel-space models (``entry.inputs == "pixels"``) read
     the dataset's frames instead, through the same frameskip windows. Under torchrun (``world``
@@ -383,7 +411,8 @@ def train_world_model(cfg: RunConfig, dataset: TrajectoryDataset, latents, split
     dropout masks (seed + rank); rank 0 alone logs, exports and writes checkpoints.
     """
     world = world if world is not None else World()
-    torch.manual_seed(cfg.seed)
+    seed = cfg.seed + ENSEMBLE_SEED_STRIDE * member
+    torch.manual_seed(seed)
     entry = MODELS.get(cfg.model.name)
     frames = latents if entry.inputs == "latents" else dataset.pixels
     action_norm, proprio_norm = fit_normalizers(dataset, splits.train_episodes)
@@ -391,10 +420,11 @@ def train_world_model(cfg: RunConfig, dataset: TrajectoryDataset, latents, split
                      proprio_dim=dataset.proprio.shape[-1])
     model = entry.build(model_options(cfg), dims, cfg.model.history)
     if world.distributed:
-        torch.manual_seed(cfg.seed + 1_000_003 * world.rank)  # each rank its own dropout stream
+        torch.manual_seed(seed + 1_000_003 * world.rank)  # each rank its own dropout stream
     h, fs = cfg.model.history, cfg.env.frameskip
 
-    joint = joint_decoder(cfg, entry, model, latents, dataset)  # decoder.joint=true: trained in these steps
+    # decoder.joint=true: trained in these steps (with member 0 only: the decoder shows one model's imagination)
+    joint = joint_decoder(cfg, entry, model, latents, dataset) if member == 0 else None
 
     def batcher(episodes):
         # H + 1 frames (plus model.rollout_steps for dinowm): FrameskipWindows counts the frames after the first
@@ -410,13 +440,15 @@ def train_world_model(cfg: RunConfig, dataset: TrajectoryDataset, latents, split
         "encoder": encoder.info.describe(),  # load_world_model compares its cache_key
         "frameskip": fs,
         "dataset": {"fingerprint": dataset.fingerprint(), **dataset.spec.to_dict()},
+        "ensemble_member": member,
     }
     if cfg.train.compile:
         compile_model(model)
     trainer = Trainer(model, entry, batcher(splits.train_episodes), batcher(splits.val_episodes), cfg.train,
-                      seed=cfg.seed, device=str(device), checkpoint_dir=Path(cfg.out_dir) / "checkpoints",
+                      seed=seed, device=str(device),
+                      checkpoint_dir=member_checkpoint(Path(cfg.out_dir) / "checkpoints" / LAST, member).parent,
                       extra=extra, progress=cfg.progress and world.is_main,
-                      logger=make_logger(cfg) if world.is_main else None, world=world,
+                      logger=make_logger(cfg, member) if world.is_main else None, world=world,
                       **(joint or {}))
     trainer.fit(resume=cfg.train.resume)
     state = trainer.state()  # a collective under torchrun: every rank calls it
@@ -466,17 +498,19 @@ def save_joint_decoder(cfg: RunConfig, trainer: Trainer, latents, dataset: Traje
              "into" if cfg.decoder.loss_into_predictor else "kept out of", report["val_reconstruction"]["ssim"])
 
 
-def make_logger(cfg: RunConfig):
+def make_logger(cfg: RunConfig, member: int = 0):
     """``train.logger`` as a TorchRL logger writing under ``${out_dir}/logs/train`` (None for
     ``none``): CSV by default (``logs/train/scalars/<name>.csv``), TensorBoard, wandb or mlflow by
-    config. Scalars: ``train/loss`` per step, ``train/epoch_loss`` and ``val/*`` per epoch."""
+    config. Scalars: ``train/loss`` per step, ``train/epoch_loss`` and ``val/*`` per epoch.
+    Ensemble member ``i > 0`` logs under ``logs/train-member<i>``."""
     kind = cfg.train.logger
     if kind == "none":
         return None
     from torchrl.record.loggers import get_logger
 
     try:
-        return get_logger(kind, logger_name=str(Path(cfg.out_dir) / "logs"), experiment_name="train")
+        return get_logger(kind, logger_name=str(Path(cfg.out_dir) / "logs"),
+                          experiment_name="train" if member == 0 else f"train-member{member}")
     except ImportError as err:
         package = {"tensorboard": "tensorboard", "wandb": "wandb", "mlflow": "mlflow"}.get(kind, kind)
         raise ConfigError(f"train.logger={kind} needs the {package!r} package ({err}); "

@@ -56,6 +56,9 @@ def run(cfg: DictConfig) -> dict:
     logging.getLogger("torchrl").setLevel(logging.WARNING)
     settings = validate_config(cfg)
     device = resolve_device(settings.device)
+    if settings.train.ensemble > 1:  # its rows read one model's latents and cost
+        raise ConfigError(f"config key 'train.ensemble'={settings.train.ensemble}: diagnose.py diagnoses one world "
+                          f"model; pass train.ensemble=1 to diagnose member 0")
     ckpt = pipeline.checkpoint_path(settings)
     if not ckpt.is_file():
         raise CheckpointError(f"{ckpt}: no trained world model to diagnose; train it first with "

@@ -28,7 +28,7 @@ from dinowm_rl.config import RunConfig, resolve_device, validate_config
 from dinowm_rl.data.atomic import write_json_atomic
 from dinowm_rl.errors import DinoWMError
 from dinowm_rl.evaluation import plot_losses, write_episode_video
-from dinowm_rl.evaluation.setup import prepare_evaluation
+from dinowm_rl.evaluation.setup import planning_model_env, prepare_evaluation
 from dinowm_rl.evaluation.runner import run_oracle_protocol, score_start_states
 from dinowm_rl.runtime import malloc_tuned, reexec_with_tuned_malloc, resolve_precision
 from dinowm_rl.train.distributed import World, init_distributed, shutdown_distributed
@@ -83,6 +83,9 @@ def run(cfg: DictConfig) -> dict:
         world.barrier()
         splits = pipeline.split(settings, dataset.n_episodes)
         trainer = pipeline.train_world_model(settings, dataset, latents, splits, encoder, device, world)
+        for member in range(1, settings.train.ensemble):  # train.ensemble: the other members, own seeds
+            log.info("ensemble member %d of %d", member + 1, settings.train.ensemble)
+            pipeline.train_world_model(settings, dataset, latents, splits, encoder, device, world, member=member)
         if world.is_main:  # rank 0 alone plots and trains the decoder
             plot_losses(out / "losses.png", trainer.epoch_log, trainer.step_losses)
             if settings.decoder.name != "none" and not settings.decoder.joint:  # own loop, detached latents
@@ -136,7 +139,7 @@ def evaluate(settings: RunConfig, encoder, device, out: Path, dataset=None, worl
     if ev.visual_only and settings.env.alpha > 0 and not setup.uses_simulator_state:
         # the same checkpoint, episodes and planner, with env.alpha=0: the latents' share of the success
         no_proprio = dataclasses.replace(settings, env=dataclasses.replace(settings.env, alpha=0.0))
-        visual_env = pipeline.make_model_env(payload, setup.model, encoder, probe, no_proprio, device)
+        visual_env = planning_model_env(no_proprio, setup.checkpoint, setup.model, payload, encoder, probe, device)
         visual_only = setup.run(setup.planner_in(visual_env), "plan, visual cost only (env.alpha=0)", visual_env)
     oracle = {"success_rate": float("nan"), "episodes": []}
     # eval.oracle_episodes > 0: the simulator oracle (the costliest row on CPU) on the first N episodes only
@@ -202,6 +205,9 @@ def evaluate(settings: RunConfig, encoder, device, out: Path, dataset=None, worl
         "env": settings.env.name,
         **encoder_fields(info, payload, trained_epochs),
         "planner": settings.planner["name"],
+        # train.ensemble > 1: candidates scored in every member (eval.pessimism: weight of their disagreement)
+        "ensemble": settings.train.ensemble,
+        "ensemble_pessimism": ev.pessimism if settings.train.ensemble > 1 else None,
         # planner=oracle: success_rate itself is the simulator's (an upper bound, not the method)
         "planner_uses_simulator_state": setup.uses_simulator_state,
         "seed": settings.seed,
@@ -249,7 +255,8 @@ def imagine(settings: RunConfig, setup, encoder, device, out: Path, planned: dic
     latents = pipeline.open_latents(settings, dataset, encoder)
     val = pipeline.split(settings, dataset.n_episodes).val_episodes[: settings.decoder.trajectories]
     norms = setup.payload["normalizers"]
-    result = openloop_imagination(setup.model_env, latents, dataset, val, Normalizer.from_dict(norms["action"]),
+    model_env = getattr(setup.model_env, "members", [setup.model_env])[0]  # an ensemble: member 0 imagines
+    result = openloop_imagination(model_env, latents, dataset, val, Normalizer.from_dict(norms["action"]),
                                   Normalizer.from_dict(norms["proprio"]), settings.env.frameskip,
                                   settings.decoder.steps, decoder=decoder)
     write_imagination_grid(out / "imagination.png", result.pop("truth"), result.pop("decoded"))

@@ -98,6 +98,24 @@ def simulator_env(settings: RunConfig, payload: dict, cost_fn=None):
                              cost_fn=cost_fn)
 
 
+def planning_model_env(settings: RunConfig, checkpoint: Path, model, payload: dict, encoder, probe, device):
+    """The checkpoint's model as a TorchRL model env; with ``train.ensemble = K > 1`` the
+    :class:`~dinowm_rl.ensemble_env.EnsembleModelEnv` of it and its ``K - 1`` members (saved beside
+    it, :func:`~dinowm_rl.pipeline.member_checkpoint`), scored with ``eval.pessimism``."""
+    model_env = pipeline.make_model_env(payload, model, encoder, probe, settings, device)
+    k = settings.train.ensemble
+    if k == 1:
+        return model_env
+    from dinowm_rl.ensemble_env import EnsembleModelEnv
+
+    members = [model_env]
+    for i in range(1, k):
+        member_model, member_payload = pipeline.load_world_model(pipeline.member_checkpoint(checkpoint, i), device,
+                                                                 encoder=encoder)
+        members.append(pipeline.make_model_env(member_payload, member_model, encoder, probe, settings, device))
+    return EnsembleModelEnv(members, pessimism=settings.eval.pessimism, planning_cost=settings.eval.planning_cost)
+
+
 def prepare_evaluation(settings: RunConfig, encoder, device, dataset=None, world: World | None = None) -> EvalSetup:
     """Load the checkpoint, build the model env and planner, and draw the fixed episodes.
 
@@ -107,7 +125,7 @@ def prepare_evaluation(settings: RunConfig, encoder, device, dataset=None, world
     model, payload = pipeline.load_world_model(ckpt, device, encoder=encoder)
     ev = settings.eval
     probe = pipeline.make_eval_env(settings)
-    model_env = pipeline.make_model_env(payload, model, encoder, probe, settings, device)
+    model_env = planning_model_env(settings, ckpt, model, payload, encoder, probe, device)
     # planner=cem builds torchrl.modules.CEMPlanner(model_env, ...), unmodified; other entries plug in alike.
     name = settings.planner["name"]
     planning_env = simulator_env(settings, payload) if PLANNERS.get(name).plans_in_simulator else model_env

@@ -37,6 +37,7 @@ train:
   val_max_batches: 0      # 0 = whole validation split
   checkpoint_every: 500   # steps between mid-epoch checkpoints (0 = epoch ends only)
   resume: false           # continue from ${out_dir}/checkpoints/last.pt
+  ensemble: 1             # world models on the same data, each from its own seed; planning scores candidates in all
 
 eval:
   seed: 1000              # evaluation episodes, planner samples, random baseline (tune presets on another one)
@@ -54,6 +55,7 @@ eval:
   mode: mpc               # mpc: replan every actions_per_plan tokens | open_loop: plan once, execute the whole plan
   oracle: true            # also plan in the real simulator (uses simulator state: an upper bound, not the method)
   oracle_workers: 0       # processes rolling the oracle's candidates out (0: one per core, up to 4; same plans)
+  pessimism: 0.0          # train.ensemble > 1: cost = members' mean normalised distance + pessimism x their std
   checkpoint: null        # world model to plan with when `train` is not a stage (null: ${out_dir}/checkpoints/last.pt)
 
 hydra:
