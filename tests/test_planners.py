@@ -100,6 +100,30 @@ def test_cem_first_action_is_torchrl_cems(batch):
     assert planner.last_plan.shape == (*batch, 3, 2)
 
 
+def test_cem_init_std_scales_the_first_candidates_and_still_converges():
+    class Recording(PlanCEMPlanner):
+        def score(self, state, actions):
+            self.seen.append(actions.clone())
+            return super().score(state, actions)
+
+    env, state = TargetEnv(), states(3, t=0.2)  # a target near 0: few candidates reach the box's bounds
+    drawn = {}
+    for init_std in (1.0, 0.25):
+        torch.manual_seed(4)
+        planner = Recording(env, planning_horizon=2, optim_steps=1, num_candidates=64, top_k=8, init_std=init_std)
+        planner.seen = []
+        planner(state.clone())
+        drawn[init_std] = planner.seen[0]
+    # the same draws, a quarter of the spread (inside the box both are the unprojected mean 0 + std * noise)
+    inside = drawn[1.0].abs() < 1.0
+    assert inside.float().mean() > 0.5
+    torch.testing.assert_close(drawn[0.25][inside], 0.25 * drawn[1.0][inside])
+    torch.manual_seed(0)
+    planner = PlanCEMPlanner(env, planning_horizon=3, optim_steps=10, num_candidates=200, top_k=20, init_std=0.5)
+    planner(states(4, t=2.0))
+    assert (cost(planner.last_plan, states(4, t=2.0)) < 0.01).all()
+
+
 def test_cem_converges_to_the_target_on_the_toy_model():
     torch.manual_seed(0)
     planner = PlanCEMPlanner(TargetEnv(), planning_horizon=3, optim_steps=10, num_candidates=200, top_k=20)
@@ -152,6 +176,7 @@ def test_registry_entries_expose_their_config_and_whether_they_return_plans():
         ("cem", {"optim_steps": 0}, r"'planner\.optim_steps' must be > 0"),
         ("cem_plan", {"top_k": 1}, r"planner\.top_k"),
         ("cem_plan", {"warm_start": "yes"}, r"'planner\.warm_start' must be true or false, got 'yes'"),
+        ("cem_plan", {"init_std": 0.0}, r"'planner\.init_std' must be > 0, got 0"),
         ("cem", {"precision": "fp32"}, r"unknown option planner\.precision for planner=cem; known: planner\.horizon, "
                                        r"planner\.num_candidates, planner\.top_k, planner\.optim_steps \(if a preset"),
         ("cem", {"warm_start": True}, r"unknown option planner\.warm_start"),

@@ -52,6 +52,8 @@ class PlanCEMConfig(CEMConfig):
     """Options of our CEM (``planner=cem_plan``): torchrl's, plus warm starting."""
 
     warm_start: bool = False  # start each plan's mean from the previous plan, shifted by the executed actions
+    # the first iteration's std in normalised action units (torchrl's CEMPlanner: 1)
+    init_std: float = field(default=1.0, metadata=POSITIVE)
 
 
 @dataclass(frozen=True)
@@ -73,7 +75,8 @@ def _torchrl_cem(env, c: CEMConfig) -> CEMPlanner:
 
 def _plan_cem(env, c: PlanCEMConfig) -> PlanCEMPlanner:
     """The same CEM as a SequencePlanner: whole plans, optional warm start."""
-    return PlanCEMPlanner(env, c.horizon, c.optim_steps, c.num_candidates, c.top_k, warm_start=c.warm_start)
+    return PlanCEMPlanner(env, c.horizon, c.optim_steps, c.num_candidates, c.top_k, warm_start=c.warm_start,
+                          init_std=c.init_std)
 
 
 PLANNERS: Registry[PlannerEntry] = Registry("planner")
@@ -95,7 +98,7 @@ def planner_config(name: str, options: Mapping[str, Any]):
 
     Examples:
         >>> planner_config("cem_plan", {"horizon": 3, "warm_start": True})
-        PlanCEMConfig(horizon=3, num_candidates=300, top_k=30, optim_steps=30, warm_start=True)
+        PlanCEMConfig(horizon=3, num_candidates=300, top_k=30, optim_steps=30, warm_start=True, init_std=1.0)
         >>> planner_config("cem", {"warm_start": True})
         Traceback (most recent call last):
         ...

@@ -5,3 +5,4 @@ defaults:
   - _self_
 name: cem_plan
 warm_start: false   # start each plan from the previous one, shifted by the actions executed
+init_std: 1.0       # the first iteration's std in normalised action units (torchrl's CEMPlanner: 1)
