@@ -87,7 +87,8 @@ def test_the_recipe_trains_plans_with_and_reloads_an_ensemble(tmp_path):
 
     recipe = load_recipe("dinowm_pusht")
     fast = ["eval.oracle=false", "eval.random_baseline=false", "eval.video_episodes=0", "train.ensemble=2"]
-    results = recipe.run(tiny_config(tmp_path, *fast))
+    results = recipe.run(tiny_config(tmp_path, *fast, "eval.visual_only=true", "env.alpha=1"))
+    assert len(results["visual_only_episodes"]) == 2  # the ensemble re-planned with env.alpha=0
     ckpt = tmp_path / "run" / "checkpoints" / "last.pt"
     member = pipeline.member_checkpoint(ckpt, 1)
     assert member.is_file() and results["ensemble"] == 2 and results["ensemble_pessimism"] == 0.0
@@ -102,3 +103,20 @@ def test_the_recipe_trains_plans_with_and_reloads_an_ensemble(tmp_path):
         recipe.run(tiny_config(tmp_path, *fast[:-1], "train.ensemble=3", "stages=[evaluate]"))
     with pytest.raises(ConfigError, match="diagnoses one world model"):
         load_recipe("diagnose").run(tiny_config(tmp_path, *fast, "stages=[evaluate]"))
+
+
+def test_resuming_with_a_larger_ensemble_adds_members_and_keeps_the_trained_ones(tmp_path):
+    from dinowm_rl import pipeline
+    from helpers import load_recipe, tiny_config
+
+    recipe = load_recipe("dinowm_pusht")
+    fast = ["eval.oracle=false", "eval.random_baseline=false", "eval.video_episodes=0"]
+    recipe.run(tiny_config(tmp_path, *fast, "stages=[generate,encode,train]"))
+    ckpt = tmp_path / "run" / "checkpoints" / "last.pt"
+    before = pipeline.load_world_model(ckpt)[0].state_dict()
+    assert not pipeline.member_checkpoint(ckpt, 1).exists()
+    results = recipe.run(tiny_config(tmp_path, *fast, "stages=[train,evaluate]", "train.resume=true",
+                                     "train.ensemble=2"))
+    after = pipeline.load_world_model(ckpt)[0].state_dict()
+    assert all(torch.equal(before[k], after[k]) for k in before)  # member 0 was complete: untouched
+    assert pipeline.member_checkpoint(ckpt, 1).is_file() and results["ensemble"] == 2
