@@ -135,7 +135,7 @@ class EnsembleModelEnv(ModelBasedEnvBase):
             return tensordict.select(*keys).clone()
         members = {member_key(i): m._reset() for i, m in enumerate(self.members)}
         state = TensorDict(members, batch_size=[], device=self.device)
-        state["member_scale"] = torch.ones(len(self.members))
+        state["member_scale"] = torch.ones(len(self.members), device=self.device)
         state["goal_distance"] = self._combined(self._member_distances(state).clamp_min(0), state["member_scale"])
         return state
 
