@@ -193,3 +193,20 @@ def test_explorer_moves_block():
         # varied actions, not a constant push
         assert np.std(actions, axis=0).min() > 2.0
     assert moved >= 14, f"explorer moved the block in only {moved}/20 trajectories"
+
+
+def test_explorer_noise_sets_the_jitter_of_the_data_actions():
+    def jitter(env, seed):
+        env.set_seed(seed)
+        actions = env.rollout(40, env.make_explorer(seed))["action"].numpy()
+        return np.abs(np.diff(actions, axis=0)).mean()  # step-to-step change of the action
+
+    default, explicit = PushTEnv(render_size=16, seed=0), PushTEnv(render_size=16, seed=0, explorer_noise=0.1)
+    np.testing.assert_array_equal(default.rollout(20, default.make_explorer(3))["action"].numpy(),
+                                  explicit.rollout(20, explicit.make_explorer(3))["action"].numpy())
+    calm, jerky = PushTEnv(render_size=16, seed=0, explorer_noise=0.0), PushTEnv(render_size=16, seed=0,
+                                                                               explorer_noise=0.4)
+    seeds = range(5)
+    assert sum(jitter(jerky, s) for s in seeds) > 2 * sum(jitter(calm, s) for s in seeds)
+    with pytest.raises(ValueError, match="env.explorer_noise must be >= 0"):
+        PushTEnv(render_size=16, explorer_noise=-0.1)

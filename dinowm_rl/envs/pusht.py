@@ -250,6 +250,9 @@ class PushTEnv(GoalEnv):
         keep_agent_inside: clip the PD target to the walled area (a kinematic pusher ignores walls,
             and a pusher that leaves the image is a state no frame shows).
         supersample: draw at this multiple of ``render_size`` and downsample (antialiasing).
+        explorer_noise: the data explorer's per-step action noise: each segment draws its std
+            uniformly in ``[0, explorer_noise] x action_max`` (:class:`PushTExplorer`). Larger
+            values give jerkier data, nearer the independent per-step draws of a CEM planner.
 
     Examples:
         >>> env = PushTEnv(render_size=64, seed=0)
@@ -281,12 +284,15 @@ class PushTEnv(GoalEnv):
         pusher: str = "force_limited",
         keep_agent_inside: bool = True,
         supersample: int = 2,
+        explorer_noise: float = 0.1,
         **kwargs,
     ):
         if int(supersample) < 1:
             raise ValueError(f"env.supersample must be >= 1, got {supersample!r}")
         if not float(friction) >= 0:
             raise ValueError(f"env.friction must be >= 0, got {friction!r}")
+        if not float(explorer_noise) >= 0:
+            raise ValueError(f"env.explorer_noise must be >= 0, got {explorer_noise!r}")
         if pusher not in PUSHERS:
             raise ValueError(f"env.pusher must be one of {PUSHERS}, got {pusher!r}")
         super().__init__(render_size=render_size, seed=seed, action_max=action_max, **kwargs)
@@ -294,6 +300,7 @@ class PushTEnv(GoalEnv):
         self.pusher = pusher
         self.keep_agent_inside = bool(keep_agent_inside)
         self.supersample = int(supersample)
+        self.explorer_noise = float(explorer_noise)
         self._draw_size = self.render_size * self.supersample
         self._px = self._draw_size / WORLD_SIZE
         self._backgrounds: dict[str, Image.Image] = {}  # per block shape: walls and the green copy
@@ -495,7 +502,8 @@ class PushTEnv(GoalEnv):
             >>> a.shape, bool((a.abs() <= env.action_max).all())
             (torch.Size([10, 2]), True)
         """
-        return StatePolicy(PushTExplorer(np.random.default_rng(seed), self.action_max, block_shape=self.block_shape_of))
+        return StatePolicy(PushTExplorer(np.random.default_rng(seed), self.action_max, block_shape=self.block_shape_of,
+                                         max_noise=self.explorer_noise))
 
 
 class PushTExplorer:
@@ -511,6 +519,7 @@ class PushTExplorer:
         action_max: the env's action bound, in canvas pixels.
         free_prob: probability that a new segment is a free-space move instead of a push.
         block_shape: the block (:class:`BlockShape`), or a callable ``state -> BlockShape``.
+        max_noise: each segment's action noise std is drawn in ``[0, max_noise] x action_max``.
 
     Examples:
         >>> import torch
@@ -522,10 +531,10 @@ class PushTExplorer:
     """
 
     def __init__(self, rng: np.random.Generator, action_max: float, free_prob: float = 0.2,
-                 block_shape: BlockShape | Callable[[np.ndarray], BlockShape] = T_SHAPE):
+                 block_shape: BlockShape | Callable[[np.ndarray], BlockShape] = T_SHAPE, max_noise: float = 0.1):
         self.rng = rng
         self.action_max = float(action_max)
-        self.free_prob = free_prob
+        self.free_prob, self.max_noise = free_prob, max_noise
         self._shape_of = block_shape if callable(block_shape) else (lambda state: block_shape)
         self._phase = "none"
         self._steps_left = 0
@@ -542,7 +551,7 @@ class PushTExplorer:
         # Moderate speeds (the pusher covers ~a/2 px per step): at 25 env steps the goal is then
         # typically 100-200 px away, as with the paper's replayed demonstrations, not across the table.
         self._speed = rng.uniform(0.05, 0.4) * action_max
-        self._noise = rng.uniform(0.0, 0.1) * action_max
+        self._noise = rng.uniform(0.0, self.max_noise) * action_max
         if rng.random() < self.free_prob:
             self._phase = "free"
             self._waypoint = rng.uniform(40.0, WORLD_SIZE - 40.0, size=2)
