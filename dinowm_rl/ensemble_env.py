@@ -20,9 +20,9 @@ from collections.abc import Sequence
 import torch
 from tensordict import TensorDict, TensorDictBase
 from torchrl.data import Composite, Unbounded
-from torchrl.envs import ModelBasedEnvBase
 
 from dinowm_rl.model_env import PLANNING_COSTS
+from dinowm_rl.planning_env import PlanningEnvBase
 
 
 def member_key(i: int) -> str:
@@ -30,7 +30,7 @@ def member_key(i: int) -> str:
     return f"member{i}"
 
 
-class EnsembleModelEnv(ModelBasedEnvBase):
+class EnsembleModelEnv(PlanningEnvBase):
     """``K`` model envs planned as one; a candidate's cost combines the members' goal distances.
 
     The members keep their own states (nested under ``member0``, ``member1``, ...) and their own
@@ -129,21 +129,12 @@ class EnsembleModelEnv(ModelBasedEnvBase):
         out["done"] = torch.zeros_like(distance, dtype=torch.bool)
         return out
 
-    def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
-        keys = list(self.observation_spec.keys())
-        if tensordict is not None and all(k in tensordict.keys() for k in keys):
-            return tensordict.select(*keys).clone()
-        members = {member_key(i): m._reset() for i, m in enumerate(self.members)}
+    def blank_state(self) -> TensorDictBase:
+        members = {member_key(i): m.blank_state() for i, m in enumerate(self.members)}
         state = TensorDict(members, batch_size=[], device=self.device)
         state["member_scale"] = torch.ones(len(self.members), device=self.device)
-        state["goal_distance"] = self._combined(self._member_distances(state).clamp_min(0), state["member_scale"])
+        state["goal_distance"] = self._combined(self._member_distances(state), state["member_scale"])
         return state
-
-    def any_done(self, tensordict) -> bool:  # the models never terminate, as DinoWMEnv
-        return False
-
-    def maybe_reset(self, tensordict):
-        return tensordict
 
     # -- the closed loop's interface ---------------------------------------------------------
     @torch.no_grad()

@@ -32,11 +32,11 @@ from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModule
 from torch import nn
 from torchrl.data import Bounded, Composite, Unbounded
-from torchrl.envs import ModelBasedEnvBase
 from torchrl.modules import WorldModel
 
 from dinowm_rl.models.observation import Observer
 from dinowm_rl.models.world_model import DinoWorldModel
+from dinowm_rl.planning_env import PlanningEnvBase
 
 HISTORY_KEYS = ["visual_history", "proprio_history", "action_history", "history_len"]
 GOAL_KEYS = ["goal_visual", "goal_proprio"]
@@ -205,7 +205,7 @@ class GoalDistanceReward(nn.Module):
         return previous_distance - distance, distance
 
 
-class DinoWMEnv(ModelBasedEnvBase):
+class DinoWMEnv(PlanningEnvBase):
     """The DINO-WM world model as a TorchRL model-based env; plan in it with any TorchRL planner.
 
     Actions are normalised action tokens (``frameskip * action_dim``), bounded by the raw
@@ -378,17 +378,7 @@ class DinoWMEnv(ModelBasedEnvBase):
         low, high = self.action_spec.space.low, self.action_spec.space.high
         return self.observer.env_actions(torch.maximum(torch.minimum(tokens.to(low), high), low))
 
-    def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
-        keys = list(self.observation_spec.keys())
-        if tensordict is not None and all(k in tensordict.keys() for k in keys):
-            return tensordict.select(*keys).clone()
+    def blank_state(self) -> TensorDictBase:
         state = self.observation_spec.zero()
         state["history_len"] = torch.ones_like(state["history_len"])
         return state
-
-    # The model never terminates: skip TorchRL's per-step done checks and resets.
-    def any_done(self, tensordict) -> bool:
-        return False
-
-    def maybe_reset(self, tensordict):
-        return tensordict

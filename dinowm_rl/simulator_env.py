@@ -29,13 +29,13 @@ from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModule
 from torch import nn
 from torchrl.data import Bounded, Composite, Unbounded
-from torchrl.envs import ModelBasedEnvBase
 
 from dinowm_rl.data.normalization import Normalizer
 from dinowm_rl.envs.base import GoalEnv
 from dinowm_rl.envs.rollouts import RolloutPool
 from dinowm_rl.model_env import PLANNING_COSTS
 from dinowm_rl.planners.oracle import state_cost, success_scales
+from dinowm_rl.planning_env import PlanningEnvBase
 
 
 class SimulatorStep(nn.Module):
@@ -58,7 +58,7 @@ class SimulatorStep(nn.Module):
         return torch.as_tensor(nxt, dtype=sim_state.dtype).reshape(sim_state.shape), reward, distance
 
 
-class SimulatorModelEnv(ModelBasedEnvBase):
+class SimulatorModelEnv(PlanningEnvBase):
     """ORACLE (simulator state): plan in the real simulator with any TorchRL planner.
 
     Args:
@@ -142,18 +142,9 @@ class SimulatorModelEnv(ModelBasedEnvBase):
         low, high = self.action_spec.space.low, self.action_spec.space.high
         return self._to_raw(torch.maximum(torch.minimum(tokens.float(), high), low))
 
-    def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
-        keys = list(self.observation_spec.keys())
-        if tensordict is not None and all(k in tensordict.keys() for k in keys):
-            return tensordict.select(*keys).clone()
+    def blank_state(self) -> TensorDictBase:
         state = self.make_state(torch.as_tensor(self.sim.get_state())[None], torch.as_tensor(self.sim.get_state())[None])
         return state[0]
-
-    def any_done(self, tensordict) -> bool:
-        return False
-
-    def maybe_reset(self, tensordict):
-        return tensordict
 
     def close(self, *args, **kwargs):
         self.rollout_pool.close()

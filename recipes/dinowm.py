@@ -139,7 +139,7 @@ def evaluate(settings: RunConfig, encoder, device, out: Path, dataset=None, worl
     if ev.visual_only and settings.env.alpha > 0 and not setup.uses_simulator_state:
         # the same checkpoint, episodes and planner, with env.alpha=0: the latents' share of the success
         no_proprio = dataclasses.replace(settings, env=dataclasses.replace(settings.env, alpha=0.0))
-        visual_env = planning_model_env(no_proprio, setup.checkpoint, setup.model, payload, encoder, probe, device)
+        visual_env = planning_model_env(no_proprio, setup.members, encoder, probe, device)  # the loaded models
         visual_only = setup.run(setup.planner_in(visual_env), "plan, visual cost only (env.alpha=0)", visual_env)
     oracle = {"success_rate": float("nan"), "episodes": []}
     # eval.oracle_episodes > 0: the simulator oracle (the costliest row on CPU) on the first N episodes only

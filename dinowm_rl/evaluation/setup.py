@@ -33,6 +33,7 @@ class EvalSetup:
     checkpoint: Path
     model: object
     payload: dict
+    members: list  # (model, payload) of every world model planned with: this one, then the ensemble's others
     probe: object  # one real env: draws goals, scores episodes, gives the action box
     model_env: object  # the model as a TorchRL env (DinoWMEnv for model=dinowm)
     planning_env: object  # what the planner plans in: model_env, or the simulator for planner=oracle
@@ -98,22 +99,25 @@ def simulator_env(settings: RunConfig, payload: dict, cost_fn=None):
                              cost_fn=cost_fn)
 
 
-def planning_model_env(settings: RunConfig, checkpoint: Path, model, payload: dict, encoder, probe, device):
-    """The checkpoint's model as a TorchRL model env; with ``train.ensemble = K > 1`` the
-    :class:`~dinowm_rl.ensemble_env.EnsembleModelEnv` of it and its ``K - 1`` members (saved beside
-    it, :func:`~dinowm_rl.pipeline.member_checkpoint`), scored with ``eval.pessimism``."""
-    model_env = pipeline.make_model_env(payload, model, encoder, probe, settings, device)
-    k = settings.train.ensemble
-    if k == 1:
-        return model_env
+def load_members(settings: RunConfig, checkpoint: Path, model, payload: dict, encoder, device) -> list[tuple]:
+    """``(model, payload)`` of every world model planning uses: the checkpoint's (already loaded),
+    then with ``train.ensemble = K > 1`` its ``K - 1`` members saved beside it
+    (:func:`~dinowm_rl.pipeline.member_checkpoint`)."""
+    return [(model, payload)] + [pipeline.load_world_model(pipeline.member_checkpoint(checkpoint, i), device,
+                                                           encoder=encoder)
+                                 for i in range(1, settings.train.ensemble)]
+
+
+def planning_model_env(settings: RunConfig, members: list[tuple], encoder, probe, device):
+    """The model env planners plan in, from :func:`load_members`' ``(model, payload)`` list: one
+    model's env, or the :class:`~dinowm_rl.ensemble_env.EnsembleModelEnv` of several, scored
+    with ``eval.pessimism``."""
+    envs = [pipeline.make_model_env(payload, model, encoder, probe, settings, device) for model, payload in members]
+    if len(envs) == 1:
+        return envs[0]
     from dinowm_rl.ensemble_env import EnsembleModelEnv
 
-    members = [model_env]
-    for i in range(1, k):
-        member_model, member_payload = pipeline.load_world_model(pipeline.member_checkpoint(checkpoint, i), device,
-                                                                 encoder=encoder)
-        members.append(pipeline.make_model_env(member_payload, member_model, encoder, probe, settings, device))
-    return EnsembleModelEnv(members, pessimism=settings.eval.pessimism, planning_cost=settings.eval.planning_cost)
+    return EnsembleModelEnv(envs, pessimism=settings.eval.pessimism, planning_cost=settings.eval.planning_cost)
 
 
 def prepare_evaluation(settings: RunConfig, encoder, device, dataset=None, world: World | None = None) -> EvalSetup:
@@ -125,7 +129,8 @@ def prepare_evaluation(settings: RunConfig, encoder, device, dataset=None, world
     model, payload = pipeline.load_world_model(ckpt, device, encoder=encoder)
     ev = settings.eval
     probe = pipeline.make_eval_env(settings)
-    model_env = planning_model_env(settings, ckpt, model, payload, encoder, probe, device)
+    members = load_members(settings, ckpt, model, payload, encoder, device)
+    model_env = planning_model_env(settings, members, encoder, probe, device)
     # planner=cem builds torchrl.modules.CEMPlanner(model_env, ...), unmodified; other entries plug in alike.
     name = settings.planner["name"]
     planning_env = simulator_env(settings, payload) if PLANNERS.get(name).plans_in_simulator else model_env
@@ -143,7 +148,7 @@ def prepare_evaluation(settings: RunConfig, encoder, device, dataset=None, world
     val_episodes = pipeline.split(settings, settings.data.n_episodes).val_episodes
     episodes = draw_eval_episodes(settings.env.goal_source, probe, ev.n_episodes, ev.seed, dataset=dataset,
                                   val_episodes=val_episodes, goal_offset=settings.env.goal_offset)
-    return EvalSetup(settings=settings, checkpoint=ckpt, model=model, payload=payload, probe=probe,
+    return EvalSetup(settings=settings, checkpoint=ckpt, model=model, payload=payload, members=members, probe=probe,
                      model_env=model_env, planning_env=planning_env, planner=planner, episodes=episodes, dataset=dataset,
                      budget_tokens=ev.budget // settings.env.frameskip,
                      actions_per_plan=ev.actions_per_plan if ev.mode == "mpc" else horizon,  # open loop: the whole plan

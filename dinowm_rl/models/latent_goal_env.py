@@ -12,13 +12,13 @@ import torch
 from tensordict.nn import TensorDictModule, TensorDictSequential
 from torch import nn
 from torchrl.data import Bounded, Composite, Unbounded
-from torchrl.envs import ModelBasedEnvBase
 
 from dinowm_rl.errors import ConfigError
 from dinowm_rl.models.registry import ModelEntry
+from dinowm_rl.planning_env import PlanningEnvBase
 
 
-class LatentGoalEnv(ModelBasedEnvBase):
+class LatentGoalEnv(PlanningEnvBase):
     """A not batch-locked model env over ``observation_spec``'s state keys.
 
     ``step`` reads ``in_keys`` (which include ``"action"``) and writes ``out_keys`` (which include
@@ -41,18 +41,6 @@ class LatentGoalEnv(ModelBasedEnvBase):
         low, high = self.action_spec.space.low, self.action_spec.space.high
         return self.observer.env_actions(torch.maximum(torch.minimum(tokens, high), low))
 
-    def _reset(self, tensordict=None, **kwargs):
-        keys = list(self.observation_spec.keys())
-        if tensordict is not None and all(k in tensordict.keys() for k in keys):
-            return tensordict.select(*keys).clone()
-        return self.observation_spec.zero()
-
-    # The model never terminates: skip TorchRL's per-step done checks and resets.
-    def any_done(self, tensordict) -> bool:
-        return False
-
-    def maybe_reset(self, tensordict):
-        return tensordict
 
 
 class LatentGoalEntry(ModelEntry):
