@@ -123,6 +123,10 @@ class TrainConfig(Checked):
     lr_predictor: float = field(default=5e-5, metadata=POSITIVE)  # AdamW lr of the predictor
     lr_embeddings: float = field(default=5e-4, metadata=POSITIVE)  # AdamW lr of the action/proprio encoders
     weight_decay: float = field(default=0.01, metadata=NON_NEGATIVE)
+    # every group's lr over the run: constant, or cosine (from the group's lr down to 0 at the last step);
+    # both after a linear warm-up over warmup_steps steps. Computed from the step count, so resume continues it
+    lr_schedule: str = field(default="constant", metadata=one_of("constant", "cosine"))
+    warmup_steps: int = field(default=0, metadata=NON_NEGATIVE)
     grad_clip: float = field(default=1.0, metadata=NON_NEGATIVE)  # max grad norm; 0 disables
     max_steps_per_epoch: int = field(default=0, metadata=NON_NEGATIVE)  # 0 = every window once per epoch
     val_max_batches: int = field(default=0, metadata=NON_NEGATIVE)  # 0 = the whole validation split

@@ -50,10 +50,12 @@ def test_truncated_or_missing_checkpoint_names_the_file(tmp_path):
         pipeline.load_world_model(tmp_path / "nothing.pt")
 
 
-def test_crash_mid_epoch_loses_only_the_steps_since_the_last_checkpoint(tmp_path, monkeypatch):
+@pytest.mark.parametrize("schedule", [(), ("train.lr_schedule=cosine", "train.warmup_steps=2")],
+                         ids=["constant_lr", "cosine_lr"])
+def test_crash_mid_epoch_loses_only_the_steps_since_the_last_checkpoint(tmp_path, monkeypatch, schedule):
     from dinowm_rl.train import trainer as trainer_module
 
-    over = ("train.epochs=1", "train.max_steps_per_epoch=5", "train.checkpoint_every=2", "model.dropout=0.1")
+    over = ("train.epochs=1", "train.max_steps_per_epoch=5", "train.checkpoint_every=2", "model.dropout=0.1", *schedule)
     straight, _ = _train(tiny_config(tmp_path / "a", *over))
 
     real_call = trainer_module.WindowBatcher.__call__

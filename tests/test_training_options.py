@@ -1,10 +1,11 @@
-"""train.logger (TorchRL loggers), train.precision and train.compile."""
+"""train.logger (TorchRL loggers), train.precision, train.compile and the lr schedule."""
 import importlib.util
 
 import pytest
 import torch
 
 from dinowm_rl.errors import ConfigError
+from dinowm_rl.train.trainer import lr_factor
 from helpers import tiny_settings, train_tiny
 
 
@@ -47,3 +48,46 @@ def test_compile_compiles_the_predictor_in_place_keeping_parameter_names(tmp_pat
 def test_a_logger_whose_package_is_missing_names_it(tmp_path):
     with pytest.raises(ConfigError, match="wandb"):
         train_tiny(tiny_settings(tmp_path, "env=point", "train.logger=wandb"))
+
+
+def _lrs_applied(monkeypatch, settings):
+    """Train; every optimiser step's lr of each parameter group, and the trainer."""
+    applied = []
+    real_step = torch.optim.AdamW.step
+
+    def recording_step(self, *args, **kwargs):
+        applied.append([group["lr"] for group in self.param_groups])
+        return real_step(self, *args, **kwargs)
+
+    monkeypatch.setattr(torch.optim.AdamW, "step", recording_step)
+    trainer = train_tiny(settings)
+    return torch.tensor(applied), trainer
+
+
+def test_cosine_schedule_warms_up_then_decays_every_group_to_zero(tmp_path, monkeypatch):
+    over = ("env=point", "train.epochs=2", "train.max_steps_per_epoch=6", "train.lr_predictor=1e-3",
+            "train.lr_embeddings=2e-3")
+    constant, plain = _lrs_applied(monkeypatch, tiny_settings(tmp_path / "a", *over))
+    cosine, trainer = _lrs_applied(monkeypatch, tiny_settings(tmp_path / "b", *over, "train.lr_schedule=cosine",
+                                                              "train.warmup_steps=3"))
+    assert len(cosine) == trainer.global_step == 12
+    base = constant[0]
+    assert torch.equal(constant, base.expand_as(constant))  # the default keeps every lr as configured
+    assert sorted(base.tolist()) != [base[0].item()] * len(base)  # two different group lrs, each scheduled
+    factors = torch.tensor([lr_factor(s, 12, "cosine", 3) for s in range(12)])
+    torch.testing.assert_close(cosine, base * factors[:, None])
+    assert cosine[0].tolist() == pytest.approx((base / 3).tolist())  # warm-up starts at base / warmup_steps
+    assert cosine[3].tolist() == pytest.approx(base.tolist())  # then the full lr
+    assert cosine[-1].tolist() == pytest.approx([0.0] * len(base))  # and reaches 0 at the last step
+    a, b = plain.model.state_dict(), trainer.model.state_dict()
+    assert any(not torch.equal(a[k], b[k]) for k in a)
+
+
+def test_lr_factor_is_monotone_after_warm_up_and_refuses_bad_schedules(tmp_path):
+    values = [lr_factor(s, 50, "cosine", 5) for s in range(50)]
+    assert values[:5] == pytest.approx([0.2, 0.4, 0.6, 0.8, 1.0])
+    assert all(a >= b for a, b in zip(values[4:], values[5:]))
+    with pytest.raises(ConfigError, match="train.lr_schedule"):
+        tiny_settings(tmp_path, "env=point", "train.lr_schedule=linear")
+    with pytest.raises(ConfigError, match="train.warmup_steps"):
+        tiny_settings(tmp_path, "env=point", "train.warmup_steps=-1")

@@ -16,6 +16,7 @@ resumed run continues each rank's dropout stream).
 from __future__ import annotations
 
 import logging
+import math
 import time
 from dataclasses import asdict
 from pathlib import Path
@@ -96,7 +97,9 @@ class Trainer:
         self.dir, self.extra, self.progress = Path(checkpoint_dir), extra, progress
         self.optimizer = torch.optim.AdamW([*entry.param_groups(model, config), *extra_groups],
                                            weight_decay=config.weight_decay)
+        self.base_lrs = [group["lr"] for group in self.optimizer.param_groups]  # the config's, never a checkpoint's
         self.epoch, self.step_in_epoch, self.global_step = 0, 0, 0
+        self.steps_per_epoch = len(self._epoch_order())  # the same every epoch
         self.epoch_log: list[dict] = []  # one row per epoch: losses and seconds
         self.step_losses: list[list[float]] = []  # [global_step, train loss] every step
 
@@ -155,6 +158,11 @@ class Trainer:
             self.logger.log_scalar(name, float(value), step=step)
 
     # -- loops -------------------------------------------------------------------------------
+    def lr_factor(self, step: int) -> float:
+        """The schedule's multiplier of every group's lr for optimiser step ``step`` (0-based)."""
+        return lr_factor(step, self.config.epochs * self.steps_per_epoch, self.config.lr_schedule,
+                         self.config.warmup_steps)
+
     def _epoch_order(self) -> list[torch.Tensor]:
         g = torch.Generator().manual_seed(self.seed * 100_003 + self.epoch)
         batches = list(self.train_batches.windows.batches(self.config.batch_size, generator=g))
@@ -211,6 +219,9 @@ class Trainer:
             for starts in bar:
                 loss, loss_value = self._train_loss(starts)
                 self.optimizer.zero_grad(set_to_none=True)
+                factor = self.lr_factor(self.global_step)
+                for group, base in zip(self.optimizer.param_groups, self.base_lrs):
+                    group["lr"] = base * factor
                 loss.backward()  # under DDP: gradients averaged over ranks here
                 if cfg.grad_clip:
                     torch.nn.utils.clip_grad_norm_(self.model.parameters(), cfg.grad_clip)
@@ -234,6 +245,26 @@ class Trainer:
             self.epoch, self.step_in_epoch = self.epoch + 1, 0
             self.save()
         return self.epoch_log
+
+
+def lr_factor(step: int, total_steps: int, schedule: str = "constant", warmup_steps: int = 0) -> float:
+    """The lr multiplier at optimiser step ``step`` (0-based) of ``total_steps``: a linear warm-up
+    from ``1 / warmup_steps`` to 1 over the first ``warmup_steps`` steps, then 1 (``constant``) or a
+    cosine from 1 down to 0 at the last step (``cosine``).
+
+    Examples:
+        >>> [round(lr_factor(s, 5, "cosine"), 3) for s in range(5)]
+        [1.0, 0.854, 0.5, 0.146, 0.0]
+        >>> [lr_factor(s, 10, "constant", warmup_steps=2) for s in range(3)]
+        [0.5, 1.0, 1.0]
+    """
+    if step < warmup_steps:
+        return (step + 1) / warmup_steps
+    if schedule == "constant":
+        return 1.0
+    span = max(total_steps - 1 - warmup_steps, 1)
+    progress = min(max(step - warmup_steps, 0) / span, 1.0)
+    return 0.5 * (1.0 + math.cos(math.pi * progress))
 
 
 class _EntryLoss(nn.Module):
