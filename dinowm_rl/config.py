@@ -252,8 +252,11 @@ class DecoderConfig(Checked):
 @dataclass
 class PresetConfig(Checked):
     _prefix = "preset"
-    name: str = "custom"  # quick | paper; goes into results.json
+    name: str = "custom"  # quick | medium | paper; goes into results.json
     note: str = ""  # what the preset shrinks; repeated in results.json
+    # the envs and models a preset was built and measured for (empty: any); others are refused, naming them
+    envs: list = field(default_factory=list)
+    models: list = field(default_factory=list)
 
 
 @dataclass
@@ -284,6 +287,14 @@ class RunConfig(Checked):
             raise ConfigError(f"config key 'stages' must be a non-empty subset of {list(STAGES)}, got {self.stages}.")
         if "name" not in self.planner:
             raise ConfigError("config key 'planner.name' is missing; choose a planner with `planner=cem`.")
+        for what, name, allowed in (("env", self.env.name, self.preset.envs), ("model", self.model.name,
+                                                                               self.preset.models)):
+            if allowed and name not in allowed:
+                raise ConfigError(
+                    f"preset={self.preset.name} is built and measured for {what}={'|'.join(allowed)} only, not "
+                    f"{what}={name}; use preset=quick or preset=paper (or override its sizes yourself with "
+                    f"preset.{what}s=[])."
+                )
         if self.eval.budget % self.env.frameskip:
             raise ConfigError(
                 f"config key 'eval.budget' ({self.eval.budget} env steps) must be a multiple of "

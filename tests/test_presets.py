@@ -1,6 +1,8 @@
+import pytest
 from hydra import compose, initialize_config_dir
 
 from dinowm_rl.config import validate_config
+from dinowm_rl.errors import ConfigError
 from helpers import CONF
 
 
@@ -65,3 +67,27 @@ def test_every_env_evaluates_the_papers_episode_count_at_quick_and_paper():
             assert cfg.eval.n_episodes == (10 if env in chamfer else 50), (env, preset, cfg.eval.n_episodes)
         if env not in chamfer:
             assert _preset("quick", f"env={env}").eval.oracle_episodes == 10, env
+
+
+def test_medium_preset_is_pushts_pixel_model_on_five_times_the_quick_data():
+    cfg = _preset("medium", "env=pusht")
+    settings = validate_config(cfg)
+    quick = _preset("quick", "env=pusht")
+    assert (cfg.encoder.name, cfg.encoder.resolution, cfg.encoder.weights) == ("pixels", 64, "none")
+    assert cfg.data.n_episodes == 5 * quick.data.n_episodes and cfg.data.steps == quick.data.steps
+    assert (cfg.model.latent_norm, cfg.model.proprio_loss_weight) == ("scale", 1.0)
+    assert (cfg.model.depth, cfg.model.heads, cfg.model.dim_head, cfg.model.mlp_dim) == \
+        (quick.model.depth, quick.model.heads, quick.model.dim_head, quick.model.mlp_dim)
+    assert settings.train.lr_schedule == "cosine" and quick.train.lr_schedule == "constant"
+    assert (cfg.planner.name, cfg.planner.horizon) == (quick.planner.name, quick.planner.horizon)
+    assert (cfg.planner.num_candidates, cfg.planner.top_k, cfg.planner.optim_steps) == (300, 30, 10)
+    assert (cfg.eval.n_episodes, cfg.eval.oracle_episodes, cfg.eval.budget) == (50, 10, quick.eval.budget)
+    assert "pixels" in cfg.preset.note and "PushT only" in cfg.preset.note
+
+
+@pytest.mark.parametrize("override, named", [("env=wall", "env=wall"), ("model=iris", "model=iris")])
+def test_medium_preset_refuses_envs_and_models_it_was_not_measured_for(override, named):
+    with pytest.raises(ConfigError, match=f"preset=medium is built and measured for (env=pusht|model=dinowm) only, "
+                                          f"not {named}"):
+        validate_config(_preset("medium", "env=pusht", override))
+    validate_config(_preset("medium", "env=pusht", override, "preset.envs=[]", "preset.models=[]"))
