@@ -93,3 +93,28 @@ def test_the_command_line_entry_point(tmp_path):
     bad = subprocess.run([*args, "train.batch_size=0"], capture_output=True, text=True, timeout=300)
     assert bad.returncode == 2
     assert "train.batch_size" in bad.stdout + bad.stderr and "Traceback" not in bad.stdout + bad.stderr
+
+
+def test_medium_preset_runs_end_to_end_on_tiny_sizes(tmp_path):
+    """preset=medium composes with the recipe: pixel latents, scale normalisation, the cosine lr."""
+    import torch
+    from hydra import compose, initialize_config_dir
+
+    from helpers import CONF
+
+    tiny = ["preset=medium", "progress=false", "env.render_size=28", "encoder.resolution=28", "encoder.grid=4",
+            "encoder.blur=2", "data.n_episodes=6", "data.steps=30", "data.workers=1", "model.depth=1",
+            "model.heads=2", "model.dim_head=8", "model.mlp_dim=32", "train.epochs=2", "train.batch_size=8",
+            "train.max_steps_per_epoch=3", "train.val_max_batches=2", "planner.num_candidates=8",
+            "planner.top_k=2", "planner.optim_steps=2", "planner.horizon=2", "eval.n_episodes=2", "eval.budget=10",
+            "eval.parallel=2", "eval.video_episodes=0", "eval.oracle=false",
+            f"out_dir={tmp_path}/run", f"data.dir={tmp_path}/data"]
+    with initialize_config_dir(config_dir=str(CONF), version_base="1.3"):
+        cfg = compose("config", overrides=tiny)
+    results = _recipe().run(cfg)
+    assert results["preset"] == "medium" and "PushT only" in results["preset_note"]
+    assert results["encoder"] == "pixels" and results["n_episodes"] == 2
+    saved = torch.load(tmp_path / "run" / "checkpoints" / "last.pt", weights_only=True)
+    assert saved["train_config"]["lr_schedule"] == "cosine" and saved["global_step"] == 6
+    assert (saved["config"]["model_options"]["latent_norm"], saved["config"]["model_options"]["proprio_loss_weight"]) == \
+        ("scale", 1.0)
