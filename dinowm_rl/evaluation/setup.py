@@ -31,9 +31,7 @@ class EvalSetup:
 
     settings: RunConfig
     checkpoint: Path
-    model: object
-    payload: dict
-    members: list  # (model, payload) of every world model planned with: this one, then the ensemble's others
+    members: list  # (model, payload) of every world model planned with: the checkpoint's, then the ensemble's others
     probe: object  # one real env: draws goals, scores episodes, gives the action box
     model_env: object  # the model as a TorchRL env (DinoWMEnv for model=dinowm)
     planning_env: object  # what the planner plans in: model_env, or the simulator for planner=oracle
@@ -44,6 +42,16 @@ class EvalSetup:
     actions_per_plan: int
     make_envs: Callable[[int], object]  # n -> a batch of n real envs
     world: World = field(default_factory=World)  # torchrun: the ranks sharing the episode batches
+
+    @property
+    def model(self):
+        """The checkpoint's world model (the ensemble's member 0)."""
+        return self.members[0][0]
+
+    @property
+    def payload(self) -> dict:
+        """The checkpoint's payload: normalisers, config, encoder record."""
+        return self.members[0][1]
 
     @property
     def horizon(self) -> int:
@@ -148,7 +156,7 @@ def prepare_evaluation(settings: RunConfig, encoder, device, dataset=None, world
     val_episodes = pipeline.split(settings, settings.data.n_episodes).val_episodes
     episodes = draw_eval_episodes(settings.env.goal_source, probe, ev.n_episodes, ev.seed, dataset=dataset,
                                   val_episodes=val_episodes, goal_offset=settings.env.goal_offset)
-    return EvalSetup(settings=settings, checkpoint=ckpt, model=model, payload=payload, members=members, probe=probe,
+    return EvalSetup(settings=settings, checkpoint=ckpt, members=members, probe=probe,
                      model_env=model_env, planning_env=planning_env, planner=planner, episodes=episodes, dataset=dataset,
                      budget_tokens=ev.budget // settings.env.frameskip,
                      actions_per_plan=ev.actions_per_plan if ev.mode == "mpc" else horizon,  # open loop: the whole plan

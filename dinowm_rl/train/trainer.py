@@ -158,10 +158,12 @@ class Trainer:
             self.logger.log_scalar(name, float(value), step=step)
 
     # -- loops -------------------------------------------------------------------------------
-    def lr_factor(self, step: int) -> float:
-        """The schedule's multiplier of every group's lr for optimiser step ``step`` (0-based)."""
-        return lr_factor(step, self.config.epochs * self.steps_per_epoch, self.config.lr_schedule,
-                         self.config.warmup_steps)
+    def _set_lrs(self) -> None:
+        """Every group's lr for the coming optimiser step: its configured lr x :func:`lr_factor`."""
+        factor = lr_factor(self.global_step, self.config.epochs * self.steps_per_epoch, self.config.lr_schedule,
+                           self.config.warmup_steps)
+        for group, base in zip(self.optimizer.param_groups, self.base_lrs):
+            group["lr"] = base * factor
 
     def _epoch_order(self) -> list[torch.Tensor]:
         g = torch.Generator().manual_seed(self.seed * 100_003 + self.epoch)
@@ -219,12 +221,10 @@ class Trainer:
             for starts in bar:
                 loss, loss_value = self._train_loss(starts)
                 self.optimizer.zero_grad(set_to_none=True)
-                factor = self.lr_factor(self.global_step)
-                for group, base in zip(self.optimizer.param_groups, self.base_lrs):
-                    group["lr"] = base * factor
                 loss.backward()  # under DDP: gradients averaged over ranks here
                 if cfg.grad_clip:
                     torch.nn.utils.clip_grad_norm_(self.model.parameters(), cfg.grad_clip)
+                self._set_lrs()
                 self.optimizer.step()
                 self.step_in_epoch += 1
                 self.global_step += 1
