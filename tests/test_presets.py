@@ -76,8 +76,9 @@ def test_medium_preset_is_pushts_pixel_model_on_five_times_the_quick_data():
     assert (cfg.encoder.name, cfg.encoder.resolution, cfg.encoder.weights) == ("pixels", 64, "none")
     assert cfg.data.n_episodes == 5 * quick.data.n_episodes and cfg.data.steps == quick.data.steps
     assert (cfg.model.latent_norm, cfg.model.proprio_loss_weight) == ("scale", 1.0)
-    assert (cfg.model.depth, cfg.model.heads, cfg.model.dim_head, cfg.model.mlp_dim) == \
-        (quick.model.depth, quick.model.heads, quick.model.dim_head, quick.model.mlp_dim)
+    assert cfg.model.depth == 2 * quick.model.depth == 4  # twice quick's blocks at quick's width
+    assert (cfg.model.heads, cfg.model.dim_head, cfg.model.mlp_dim) == \
+        (quick.model.heads, quick.model.dim_head, quick.model.mlp_dim)
     assert settings.train.lr_schedule == "cosine" and quick.train.lr_schedule == "constant"
     assert (cfg.planner.name, cfg.planner.horizon) == (quick.planner.name, quick.planner.horizon)
     assert (cfg.planner.num_candidates, cfg.planner.top_k, cfg.planner.optim_steps) == (300, 30, 10)

@@ -1,20 +1,20 @@
 # @package _global_
-# PushT at CPU scale with five times the quick data: DINO-WM on 2 cores in 20 minutes (measured in
-# docs/evaluation.md section 7h). With respect to `quick`: 1000 x 60-step trajectories (quick: 200), the
+# PushT at CPU scale with five times the quick data: DINO-WM on 2 cores in about half an hour (measured in
+# docs/evaluation.md sections 7h and 7i). With respect to `quick`: 1000 x 60-step trajectories (quick: 200), the
 # weightless `pixels` encoder (the 64 px frame, blurred and pooled to one 768-d token: nothing to
 # download, nothing untrained), its latents scale-normalised (model.latent_norm=scale) with the visual and
-# proprio errors weighed alike (model.proprio_loss_weight=1), a cosine lr schedule over 20 epochs, and a
-# larger CEM: the paper's 300 samples and 30 elites, 10 iterations (quick: 96, 10, 5), still horizon 3. The
-# predictor (2 blocks) is quick's; the simulator oracle, at the same planner settings, runs on the first 10
-# episodes (45 s each with 2 workers: on all 50 it would add half an hour). Chosen on the episodes of
-# eval.seed=0 and 1 (the tuning sets); the reported figure uses the default eval.seed=1000: 0.64 in 20 minutes,
-# oracle 1.00. Built and measured for DINO-WM on PushT only: other envs and models are refused
+# proprio errors weighed alike (model.proprio_loss_weight=1), a 4-block predictor of quick's width (quick: 2
+# blocks), a cosine lr schedule over 20 epochs, and a larger CEM: the paper's 300 samples and 30 elites,
+# 10 iterations (quick: 96, 10, 5), still horizon 3. The simulator oracle, at the same planner settings, runs on
+# the first 10 episodes (45 s each with 2 workers: on all 50 it would add half an hour). Chosen on the episodes
+# of eval.seed=0 and 1 (the tuning sets); the reported figure uses the default eval.seed=1000.
+# Built and measured for DINO-WM on PushT only: other envs and models are refused
 # (preset.envs, preset.models). results.json repeats this note.
 defaults:
   - override /encoder: pixels
 preset:
   name: medium
-  note: "CPU medium scale, PushT only: pixels encoder (no weights: blurred, pooled 64 px frame), 1000 x 60-step trajectories, 2-block predictor, latent_norm=scale, proprio_loss_weight=1, 20 epochs with a cosine lr, CEM horizon 3, 300x10 (30 elites), 50 episodes (simulator oracle on the first 10)"
+  note: "CPU medium scale, PushT only: pixels encoder (no weights: blurred, pooled 64 px frame), 1000 x 60-step trajectories, 4-block predictor, latent_norm=scale, proprio_loss_weight=1, 20 epochs with a cosine lr, CEM horizon 3, 300x10 (30 elites), 50 episodes (simulator oracle on the first 10)"
   envs: [pusht]
   models: [dinowm]
 env:
