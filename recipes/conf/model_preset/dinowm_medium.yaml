@@ -1,4 +1,7 @@
 # @package _global_
-# DINO-WM's predictor at the medium preset: 4 blocks (quick: 2) of quick's width (4 heads x 32, MLP 256) on
+# DINO-WM's predictor at the medium preset: quick's (model_preset/dinowm_quick.yaml) with 4 blocks instead of 2, on
 # scale-normalised pixel latents, visual and proprio errors weighed alike (docs/evaluation.md 7f, 7h, 7i).
-model: {depth: 4, heads: 4, dim_head: 32, mlp_dim: 256, latent_norm: scale, proprio_loss_weight: 1.0}
+defaults:
+  - dinowm_quick
+  - _self_
+model: {depth: 4, latent_norm: scale, proprio_loss_weight: 1.0}
