@@ -12,9 +12,12 @@
 # episodes). `encoder=dinov2_vits14` gives the earlier quick encoder (84 px, 36 patches, 4 epochs were
 # its budget). All of it was chosen on the episodes of eval.seed=0 (the tuning set); the reported
 # figure uses the default eval.seed=1000, episodes never used for tuning.
+# The encoder is chosen per env (encoder/quick/<env>.yaml: a new env adds one): the untrained ResNet-18
+# everywhere but PushT, whose quick run is medium's pixel model at quick's planner (env_preset/pusht_quick.yaml,
+# model_env_preset/*_pusht_quick.yaml; docs/evaluation.md section 7j). `encoder=NAME` still wins.
 # results.json repeats this note.
 defaults:
-  - override /encoder: resnet18
+  - override /encoder: quick/${env}
 preset:
   name: quick
   note: "CPU smoke scale: UNTRAINED ResNet-18 encoder (pooled, 64 px), 200 x 60-step trajectories, 2-block predictor, 20 epochs, CEM horizon 3, 96x5, bf16 where native (else fp32), 50 episodes (simulator oracle on the first 10)"

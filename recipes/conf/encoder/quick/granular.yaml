@@ -1,0 +1,4 @@
+# The quick preset's encoder on granular: the untrained ResNet-18 (pooled 512-d, 64 px: preset/quick.yaml sets the rest).
+defaults:
+  - /encoder/resnet18@_here_
+  - _self_

@@ -1,0 +1,10 @@
+# @package _global_
+# PushT on top of preset=quick: medium's data, a coarser token of its encoder and its model, at quick's planner (docs/evaluation.md section 7j).
+# With respect to the other envs' quick: the weight-free `pixels` encoder (encoder/quick/pusht.yaml: the 64 px
+# frame, blurred and pooled to one 192-d token; nothing to download, nothing untrained) and 1000 x 60-step
+# trajectories (quick elsewhere: 200), collected by 2 workers (the same dataset for any count). DINO-WM's own
+# sizes on it are in model_env_preset/dinowm_pusht_quick.yaml, the baselines' epochs beside it. Chosen on the
+# episodes of eval.seed=0 and 1 (the tuning sets); the reported figure uses the default eval.seed=1000.
+preset:
+  note: "CPU smoke scale on PushT: pixels encoder (no weights: the 64 px frame blurred and pooled to a 192-d token), 1000 x 60-step trajectories, DINO-WM with a 4-block predictor (latent_norm=scale, proprio_loss_weight=1), 10 epochs with a cosine lr, CEM horizon 3, 96x5, bf16 where native (else fp32), 50 episodes (simulator oracle on the first 10)"
+data: {n_episodes: 1000, steps: 60, workers: 2}

@@ -1,0 +1,6 @@
+# @package _global_
+# DreamerV3 on PushT at preset=quick: 1 epoch (quick elsewhere: 4, model_preset/dreamerv3_quick.yaml). PushT's
+# quick data is 5 times the others' (env_preset/pusht_quick.yaml): 1 epoch there is 5 of the smaller dataset's,
+# and about the wall time of DINO-WM's 10 epochs (model_env_preset/dinowm_pusht_quick.yaml; 0.66 s against 0.063 s
+# per step on 2 AMD EPYC cores). A training-time budget, not the paper's schedule: results.json records it.
+train: {epochs: 1}
