@@ -48,8 +48,9 @@ from dinowm_rl.train import load_checkpoint  # noqa: E402
 log = logging.getLogger("baseline_comparison")
 KIND = "baseline_comparison"
 DEFAULT_OUT = "runs/baselines-${preset.name}-seed${seed}"
-#: the main recipe's own DINO-WM sizes that other models do not take (set by tests' tiny configs)
-DINOWM_ONLY = ("model.depth=", "model.heads=", "model.dim_head=", "model.mlp_dim=")
+#: the main recipe's own DINO-WM sizes and losses that other models do not take (set by tests' tiny configs)
+DINOWM_ONLY = ("model.depth=", "model.heads=", "model.dim_head=", "model.mlp_dim=", "model.latent_norm=",
+               "model.proprio_loss_weight=")
 
 
 def headline(results: dict) -> float:

@@ -17,7 +17,7 @@ from dinowm_rl.planners.base import SequencePlanner
 from dinowm_rl.planners.icem import ICEMPlanner
 from dinowm_rl.planners.oracle import OracleConfig, SimulatorCEM
 from dinowm_rl.simulator_env import SimulatorModelEnv
-from helpers import DINOWM_SIZES, load_recipe, tiny_config
+from helpers import DINOWM_ONLY, load_recipe, tiny_config
 
 
 def _point_sim(**kwargs):
@@ -191,8 +191,8 @@ def test_diagnose_plans_a_pixel_baseline_on_true_frames_through_its_own_latent(t
     with their own initial_state (encoder and latent distance to the goal)."""
     sizes = ["env=point", "model=dreamerv3", "model.depth=4", "model.stages=2", "model.rnn_hidden_dim=16",
              "model.hidden_dim=16", "model.categoricals=4", "model.classes=4", "eval.video_episodes=0"]
-    load_recipe("dinowm").run(tiny_config(tmp_path, *sizes, "stages=[generate,train]", drop=DINOWM_SIZES))
-    result = load_recipe("diagnose").run(tiny_config(tmp_path, *sizes, drop=DINOWM_SIZES))
+    load_recipe("dinowm").run(tiny_config(tmp_path, *sizes, "stages=[generate,train]", drop=DINOWM_ONLY))
+    result = load_recipe("diagnose").run(tiny_config(tmp_path, *sizes, drop=DINOWM_ONLY))
     assert result["rows"]["perfect_predictor"]["uses_simulator_state"] is True
     episodes = result["episodes"]["perfect_predictor"]
     assert len(episodes) == 2 and all(e["final_latent_distance"] >= 0 for e in episodes)

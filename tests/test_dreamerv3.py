@@ -8,7 +8,7 @@ from torchrl.modules import CEMPlanner
 
 from dinowm_rl.errors import ConfigError
 from dinowm_rl.models.dreamerv3 import DreamerV3Env, DreamerV3WorldModel
-from helpers import DINOWM_SIZES, adam_steps, load_recipe, tiny_config
+from helpers import DINOWM_ONLY, adam_steps, load_recipe, tiny_config
 
 
 def tiny_model(seed=0):
@@ -111,7 +111,7 @@ def test_frames_that_the_stages_cannot_halve_are_refused():
 def test_a_frame_size_the_stages_cannot_halve_is_refused_before_any_data(tmp_path):
     with pytest.raises(ConfigError, match="env.render_size=28"):
         load_recipe("dinowm").run(tiny_config(tmp_path, "env=point", "model=dreamerv3", "model.stages=3",
-                                              drop=DINOWM_SIZES))
+                                              drop=DINOWM_ONLY))
     assert not (tmp_path / "data").exists()
 
 
@@ -119,7 +119,7 @@ def test_trains_and_plans_through_the_recipe_and_rebuilds_from_its_checkpoint(tm
     recipe = load_recipe("dinowm")
     overrides = ["env=point", "model=dreamerv3", "model.depth=4", "model.stages=2", "model.rnn_hidden_dim=16",
                  "model.hidden_dim=16", "model.categoricals=4", "model.classes=4", "eval.video_episodes=0"]
-    results = recipe.run(tiny_config(tmp_path, *overrides, drop=DINOWM_SIZES))
+    results = recipe.run(tiny_config(tmp_path, *overrides, drop=DINOWM_ONLY))
     payload = torch.load(tmp_path / "run" / "checkpoints" / "last.pt", weights_only=True)
     assert payload["model_name"] == "dreamerv3" and payload["world_model_config"]["categoricals"] == 4
     assert "val_kl_loss" in payload["epoch_log"][-1]
@@ -127,5 +127,5 @@ def test_trains_and_plans_through_the_recipe_and_rebuilds_from_its_checkpoint(tm
     # it learns its own encoder: results.json does not claim the preset's frozen encoder
     assert results["encoder"] is None and results["encoder_pretrained"] is False
     assert "model=dreamerv3 learns its own encoder" in results["model_note"]
-    again = recipe.run(tiny_config(tmp_path, *overrides, "stages=[evaluate]", drop=DINOWM_SIZES))
+    again = recipe.run(tiny_config(tmp_path, *overrides, "stages=[evaluate]", drop=DINOWM_ONLY))
     assert again["episodes"] == results["episodes"]

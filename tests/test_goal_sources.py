@@ -87,7 +87,7 @@ def test_env_preset_files_apply_after_the_preset(tmp_path):
     with initialize_config_dir(config_dir=str(CONF), version_base="1.3"):
         search = f"hydra.searchpath=[file://{tmp_path}]"
         assert compose("config", overrides=[search, "env=point"]).data.n_episodes == 123
-        assert compose("config", overrides=[search, "env=pusht"]).data.n_episodes == 200  # quick's own
+        assert compose("config", overrides=[search, "env=wall"]).data.n_episodes == 200  # wall_quick's own
         assert compose("config", overrides=[search, "env=point", "data.n_episodes=7"]).data.n_episodes == 7
 
 

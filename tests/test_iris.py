@@ -9,7 +9,7 @@ from torchrl.envs.utils import check_env_specs
 from torchrl.modules import CEMPlanner
 
 from dinowm_rl.models.iris import IrisEnv, IrisWorldModel
-from helpers import DINOWM_SIZES, adam_steps, load_recipe, tiny_config
+from helpers import DINOWM_ONLY, adam_steps, load_recipe, tiny_config
 
 
 def tiny_model(seed=0, history=2, depth=1):
@@ -134,12 +134,12 @@ def test_trains_and_plans_through_the_recipe_and_rebuilds_from_its_checkpoint(tm
     recipe = load_recipe("dinowm")
     overrides = ["env=point", "model=iris", "model.grid=2", "model.codes=16", "model.code_dim=8", "model.channels=8",
                  "model.dim=16", "model.depth=1", "model.heads=2", "eval.video_episodes=0"]
-    results = recipe.run(tiny_config(tmp_path, *overrides, drop=DINOWM_SIZES))
+    results = recipe.run(tiny_config(tmp_path, *overrides, drop=DINOWM_ONLY))
     payload = torch.load(tmp_path / "run" / "checkpoints" / "last.pt", weights_only=True)
     assert payload["model_name"] == "iris" and payload["world_model_config"]["grid"] == 2
     assert "val_token_accuracy" in payload["epoch_log"][-1]
     assert results["n_episodes"] == 2 and 0 <= results["success_rate"] <= 1
-    again = recipe.run(tiny_config(tmp_path, *overrides, "stages=[evaluate]", drop=DINOWM_SIZES))
+    again = recipe.run(tiny_config(tmp_path, *overrides, "stages=[evaluate]", drop=DINOWM_ONLY))
     assert again["episodes"] == results["episodes"]
 
 

@@ -23,21 +23,54 @@ def test_paper_preset_keeps_the_paper_sizes():
 
 
 def test_quick_preset_says_it_is_shrunk_and_untrained():
-    cfg = _preset("quick")
+    cfg = _preset("quick", "env=wall")
     validate_config(cfg)
     assert cfg.encoder.weights == "random" and "UNTRAINED" in cfg.preset.note
     assert cfg.encoder.resolution < 196 and cfg.planner.num_candidates < 300
+    pusht = _preset("quick", "env=pusht")  # PushT's quick encoder has no weights at all, and says so
+    validate_config(pusht)
+    assert "UNTRAINED" not in pusht.preset.note and "no weights" in pusht.preset.note
 
 
 def test_quick_preset_encodes_with_an_untrained_pooled_resnet18_and_a_chosen_encoder_wins():
-    cfg = _preset("quick")
-    assert (cfg.encoder.name, cfg.encoder.resolution, cfg.encoder.weights) == ("resnet18", 64, "random")
-    assert list(cfg.encoder.mean) == [0.485, 0.456, 0.406]  # the group's own statistics came with it
-    assert cfg.train.epochs == 20 and "ResNet-18" in cfg.preset.note
-    chosen = _preset("quick", "encoder=dinov2_vits14", "encoder.resolution=84")
-    validate_config(chosen)
-    assert (chosen.encoder.name, chosen.encoder.resolution, list(chosen.encoder.mean)) == ("dinov2_vits14", 84, [0.5] * 3)
+    for env in ("wall", "pointmaze", "reacher"):
+        cfg = _preset("quick", f"env={env}")
+        assert (cfg.encoder.name, cfg.encoder.resolution, cfg.encoder.weights) == ("resnet18", 64, "random"), env
+        assert list(cfg.encoder.mean) == [0.485, 0.456, 0.406]  # the group's own statistics came with it
+        assert cfg.train.epochs == 20 and "ResNet-18" in cfg.preset.note
+    for env in ("pusht", "wall"):
+        chosen = _preset("quick", f"env={env}", "encoder=dinov2_vits14", "encoder.resolution=84")
+        validate_config(chosen)
+        assert (chosen.encoder.name, chosen.encoder.resolution, list(chosen.encoder.mean)) == \
+            ("dinov2_vits14", 84, [0.5] * 3), env
     assert _preset("paper").encoder.name == "dinov2_vits14"  # the paper preset keeps the paper's encoder
+
+
+def test_every_env_has_a_quick_encoder_file():
+    """preset=quick picks encoder/quick/<env>.yaml: an env without one could not compose at quick."""
+    envs = sorted(p.stem for p in (CONF / "env").glob("*.yaml"))
+    assert len(envs) >= 10 and envs == sorted(p.stem for p in (CONF / "encoder" / "quick").glob("*.yaml"))
+    for env in envs:
+        validate_config(_preset("quick", f"env={env}"))
+
+
+def test_pusht_quick_is_mediums_model_on_a_coarser_pixel_token_at_quicks_planner():
+    cfg, medium, point = _preset("quick", "env=pusht"), _preset("medium", "env=pusht"), _preset("quick", "env=point")
+    settings = validate_config(cfg)
+    assert (cfg.encoder.name, cfg.encoder.resolution, cfg.encoder.grid, cfg.encoder.blur) == ("pixels", 64, 8, 4.0)
+    assert settings.encoder.name == "pixels" and (medium.encoder.grid, medium.encoder.blur) == (16, 8.0)
+    assert (cfg.data.n_episodes, cfg.data.steps, cfg.data.workers) == (medium.data.n_episodes, medium.data.steps, 2)
+    assert cfg.data.n_episodes == 5 * point.data.n_episodes
+    for key in ("depth", "heads", "dim_head", "mlp_dim", "latent_norm", "proprio_loss_weight", "history"):
+        assert cfg.model[key] == medium.model[key], key
+    assert (cfg.train.epochs, cfg.train.lr_schedule) == (medium.train.epochs // 2, "cosine")
+    for key in ("horizon", "num_candidates", "top_k", "optim_steps"):  # quick's planner, not medium's
+        assert cfg.planner[key] == point.planner[key], key
+    assert (cfg.eval.n_episodes, cfg.eval.oracle_episodes) == (50, 10)
+    # the (model, env) file is DINO-WM's on PushT only; the command line still wins over it
+    assert (point.model.depth, point.model.latent_norm, point.train.lr_schedule) == (2, "none", "constant")
+    assert _preset("quick", "env=pusht", "model.depth=2", "train.epochs=3").model.depth == 2
+    assert _preset("quick", "env=pusht", "train.epochs=3").train.epochs == 3
 
 
 def test_command_line_overrides_win_over_the_preset():
@@ -46,13 +79,16 @@ def test_command_line_overrides_win_over_the_preset():
 
 
 def test_slow_to_train_baselines_get_fewer_quick_epochs_and_paper_trains_every_model_alike():
-    """At quick (model_preset/*_quick.yaml, on every env: no env preset resets it), DreamerV3 and
-    IRIS train for about DINO-WM's wall time, TD-MPC2 the epochs chosen on its tuning episodes; at
-    paper every model trains the paper's epochs."""
+    """At quick (model_preset/*_quick.yaml, on every env but PushT, whose five times larger quick data
+    has its own epochs), DreamerV3 and IRIS train for about DINO-WM's wall time, TD-MPC2 the optimiser
+    steps chosen on its tuning episodes; at paper every model trains the paper's epochs."""
     for env in ("pusht", "wall", "pointmaze"):
         quick = {m: _preset("quick", f"model={m}", f"env={env}").train.epochs
                  for m in ("dinowm", "tdmpc2", "dreamerv3", "iris")}
-        assert quick == {"dinowm": 20, "tdmpc2": 5, "dreamerv3": 4, "iris": 2}, (env, quick)
+        if env == "pusht":  # five times the data: model_env_preset/*_pusht_quick.yaml
+            assert quick == {"dinowm": 10, "tdmpc2": 1, "dreamerv3": 1, "iris": 1}, (env, quick)
+        else:
+            assert quick == {"dinowm": 20, "tdmpc2": 5, "dreamerv3": 4, "iris": 2}, (env, quick)
         assert len({_preset("paper", f"model={m}", f"env={env}").train.epochs
                     for m in ("dinowm", "tdmpc2", "dreamerv3", "iris")}) == 1, env
 
@@ -72,7 +108,7 @@ def test_every_env_evaluates_the_papers_episode_count_at_quick_and_paper():
 def test_medium_preset_is_pushts_pixel_model_on_five_times_the_quick_data():
     cfg = _preset("medium", "env=pusht")
     settings = validate_config(cfg)
-    quick = _preset("quick", "env=pusht")
+    quick = _preset("quick", "env=point")  # quick itself: point has no env or (model, env) quick files
     assert (cfg.encoder.name, cfg.encoder.resolution, cfg.encoder.weights) == ("pixels", 64, "none")
     assert cfg.data.n_episodes == 5 * quick.data.n_episodes and cfg.data.steps == quick.data.steps
     assert (cfg.model.latent_norm, cfg.model.proprio_loss_weight) == ("scale", 1.0)

@@ -9,7 +9,7 @@ import toy_model  # noqa: F401  (registers the toy model in MODELS)
 from dinowm_rl.errors import ConfigError
 from dinowm_rl.planners.base import SequencePlanner
 from dinowm_rl.planners.registry import PLANNERS, PlannerEntry
-from helpers import DINOWM_SIZES, load_recipe, tiny_config
+from helpers import DINOWM_ONLY, load_recipe, tiny_config
 
 
 
@@ -65,14 +65,14 @@ def test_toy_env_collects_trains_and_plans_through_the_recipe(tmp_path):
 
 def test_toy_model_trains_through_the_trainer_and_plans_through_the_closed_loop(tmp_path, extra_conf):
     overrides = [extra_conf, "model=toy_mean_latent", "eval.video_episodes=0"]
-    cfg = tiny_config(tmp_path, *overrides, drop=DINOWM_SIZES)
+    cfg = tiny_config(tmp_path, *overrides, drop=DINOWM_ONLY)
     assert "depth" not in cfg.model  # the preset sizes DINO-WM only (model_preset/dinowm_quick.yaml)
     results = _recipe().run(cfg)
     payload = torch.load(tmp_path / "run" / "checkpoints" / "last.pt", weights_only=True)
     assert payload["model_name"] == "toy_mean_latent" and payload["world_model_config"]["width"] == 16
     assert results["n_episodes"] == 2 and all("final_latent_distance" in ep for ep in results["episodes"])
     # the checkpoint alone rebuilds the toy model for planning (stages=[evaluate])
-    again = _recipe().run(tiny_config(tmp_path, *overrides, "stages=[evaluate]", drop=DINOWM_SIZES))
+    again = _recipe().run(tiny_config(tmp_path, *overrides, "stages=[evaluate]", drop=DINOWM_ONLY))
     assert again["episodes"] == results["episodes"]
 
 

@@ -9,7 +9,7 @@ from torchrl.modules import CEMPlanner
 from dinowm_rl.models.registry import MODELS, ModelDims
 from dinowm_rl.models.tdmpc2 import TdMpc2Env, TdMpc2WorldModel
 from dinowm_rl.errors import ConfigError
-from helpers import DINOWM_SIZES, adam_steps, load_recipe, tiny_config
+from helpers import DINOWM_ONLY, adam_steps, load_recipe, tiny_config
 
 
 def tiny_model(seed=0):
@@ -96,13 +96,13 @@ def test_trains_and_plans_through_the_recipe_and_rebuilds_from_its_checkpoint(tm
     recipe = load_recipe("dinowm")
     overrides = ["env=point", "model=tdmpc2", "model.latent_dim=16", "model.simnorm_dim=4", "model.channels=4",
                  "model.mlp_dim=16", "eval.video_episodes=0"]
-    results = recipe.run(tiny_config(tmp_path, *overrides, drop=DINOWM_SIZES))
+    results = recipe.run(tiny_config(tmp_path, *overrides, drop=DINOWM_ONLY))
     payload = torch.load(tmp_path / "run" / "checkpoints" / "last.pt", weights_only=True)
     assert payload["model_name"] == "tdmpc2" and payload["world_model_config"]["latent_dim"] == 16
     assert "latent_spread" in payload["epoch_log"][-1] or "val_latent_spread" in payload["epoch_log"][-1]
     assert not (tmp_path / "data" / "latents").exists()  # a pixel model: nothing encoded with DINOv2
     assert results["n_episodes"] == 2 and 0 <= results["success_rate"] <= 1
-    again = recipe.run(tiny_config(tmp_path, *overrides, "stages=[evaluate]", drop=DINOWM_SIZES))
+    again = recipe.run(tiny_config(tmp_path, *overrides, "stages=[evaluate]", drop=DINOWM_ONLY))
     assert again["episodes"] == results["episodes"]
 
 
