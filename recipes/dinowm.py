@@ -112,15 +112,22 @@ def run(cfg: DictConfig) -> dict:
                     "wall_time_s": time.time() - t_start})
     write_json_atomic(out / "results.json", results)
     if results["metric"] == "chamfer":
-        log.info("chamfer distance %.3f (random %.3f, do nothing %.3f, oracle in the simulator %.3f) over %d episodes",
-                 results["chamfer_distance"], results["random_chamfer_distance"],
-                 results["do_nothing_chamfer_distance"], results["oracle_chamfer_distance"], results["n_episodes"])
+        log.info("chamfer distance %.3f (random %s, do nothing %.3f, oracle in the simulator %s) over %d episodes",
+                 results["chamfer_distance"], reference_figure(results["random_chamfer_distance"], "eval.random_baseline"),
+                 results["do_nothing_chamfer_distance"], reference_figure(results["oracle_chamfer_distance"], "eval.oracle"),
+                 results["n_episodes"])
     oracle_note = ("" if results["oracle_n_episodes"] in (0, results["n_episodes"])
                    else f" on the first {results['oracle_n_episodes']} episodes")
-    log.info("success %.3f (random %.3f, do nothing %.3f, oracle in the simulator %.3f%s) over %d episodes; results in %s",
-             results["success_rate"], results["random_success_rate"], results["start_summary"]["success_rate"],
-             results["oracle_success_rate"], oracle_note, results["n_episodes"], out / "results.json")
+    log.info("success %.3f (random %s, do nothing %.3f, oracle in the simulator %s%s) over %d episodes; results in %s",
+             results["success_rate"], reference_figure(results["random_success_rate"], "eval.random_baseline"),
+             results["start_summary"]["success_rate"], reference_figure(results["oracle_success_rate"], "eval.oracle"),
+             oracle_note, results["n_episodes"], out / "results.json")
     return results
+
+
+def reference_figure(value: float, switch: str) -> str:
+    """A reference row's figure for the final log line, or which switch left it out (NaN in results.json)."""
+    return f"{value:.3f}" if value == value else f"not run, {switch}=false"
 
 
 def evaluate(settings: RunConfig, encoder, device, out: Path, dataset=None, world: World | None = None) -> dict:
