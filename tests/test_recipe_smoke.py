@@ -24,7 +24,7 @@ def test_end_to_end_smoke_and_same_seed_same_results(tmp_path):
                 "env", "encoder", "encoder_weights", "planner", "seed", "wall_time_s"):
         assert key in saved, key
     assert saved["n_episodes"] == 2 and saved["encoder_weights"] == "random:seed=0"
-    assert saved["encoder_pretrained"] is False and "UNTRAINED" in saved["preset_note"]
+    assert saved["encoder_pretrained"] is False and "dinov2_vits14: UNTRAINED" in saved["encoder_note"]
     assert saved["oracle_summary"]["uses_simulator_state"] is True and len(saved["oracle_episodes"]) == 2
     assert (out / "planning.gif").stat().st_size > 0 and (out / "losses.png").stat().st_size > 0
     assert (out / "checkpoints" / "last.pt").exists()
@@ -120,3 +120,18 @@ def test_medium_preset_runs_end_to_end_on_tiny_sizes(tmp_path):
     assert saved["train_config"]["lr_schedule"] == "cosine" and saved["global_step"] == 6
     assert (saved["config"]["model_options"]["latent_norm"], saved["config"]["model_options"]["proprio_loss_weight"]) == \
         ("scale", 1.0)
+
+
+def test_results_say_in_words_whether_the_encoder_was_pretrained_untrained_or_weight_free():
+    """results.json's encoder_note names the planned-on encoder's weights, whatever preset_note says."""
+    import dataclasses
+
+    from dinowm_rl.encoders import make_encoder
+
+    note = load_recipe("dinowm").weights_note
+    untrained = make_encoder("resnet18", resolution=32, weights="random", seed=3).info
+    assert note(untrained) == ("resnet18: UNTRAINED weights (random:seed=3); its latents carry no "
+                               "pre-trained features")
+    assert note(make_encoder("pixels", resolution=32, grid=4).info) == "pixels: no weights (a fixed transform of the frame)"
+    loaded = dataclasses.replace(untrained, weights_id="/weights/resnet18-f37072fd.pth")
+    assert note(loaded) == "resnet18: pre-trained weights (/weights/resnet18-f37072fd.pth)"
