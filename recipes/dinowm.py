@@ -127,7 +127,7 @@ def run(cfg: DictConfig) -> dict:
 
 def reference_figure(value: float, switch: str) -> str:
     """A reference row's figure for the final log line, or which switch left it out (NaN in results.json)."""
-    return f"{value:.3f}" if value == value else f"not run, {switch}=false"
+    return f"{value:.3f}" if value == value else f"not run [{switch}=false]"
 
 
 def evaluate(settings: RunConfig, encoder, device, out: Path, dataset=None, world: World | None = None) -> dict:

@@ -90,7 +90,7 @@ def test_the_command_line_entry_point(tmp_path):
     saved = json.loads((tmp_path / "run" / "results.json").read_text())
     assert saved["n_episodes"] == 1 and saved["malloc_tuned"] is True
     final = [line for line in (done.stdout + done.stderr).splitlines() if "over 1 episodes; results in" in line]
-    assert len(final) == 1 and "random not run, eval.random_baseline=false" in final[0] and "nan" not in final[0]
+    assert len(final) == 1 and "random not run [eval.random_baseline=false]" in final[0] and "nan" not in final[0]
 
     bad = subprocess.run([*args, "train.batch_size=0"], capture_output=True, text=True, timeout=300)
     assert bad.returncode == 2

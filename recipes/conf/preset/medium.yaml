@@ -1,6 +1,8 @@
 # @package _global_
-# PushT at CPU scale with five times the quick data: DINO-WM on 2 cores in about half an hour (measured in
-# docs/evaluation.md sections 7h and 7i). With respect to `quick`: 1000 x 60-step trajectories (quick: 200), the
+# PushT at CPU scale with five times the other envs' quick data: DINO-WM on 2 cores in about half an hour (measured
+# in docs/evaluation.md sections 7h and 7i). PushT's own quick (env_preset/pusht_quick.yaml, model_env_preset/
+# dinowm_pusht_quick.yaml) now shares its data and model, at a 192-d token, 10 epochs and quick's planner
+# (docs/evaluation.md 7k). With respect to the other envs' `quick`: 1000 x 60-step trajectories (quick: 200), the
 # weightless `pixels` encoder (the 64 px frame, blurred and pooled to one 768-d token: nothing to
 # download, nothing untrained), its latents scale-normalised (model.latent_norm=scale) with the visual and
 # proprio errors weighed alike (model.proprio_loss_weight=1), a 4-block predictor of quick's width (quick: 2
