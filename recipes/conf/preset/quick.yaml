@@ -13,8 +13,9 @@
 # its budget). All of it was chosen on the episodes of eval.seed=0 (the tuning set); the reported
 # figure uses the default eval.seed=1000, episodes never used for tuning.
 # The encoder is chosen per env (encoder/quick/<env>.yaml: a new env adds one): the untrained ResNet-18
-# everywhere but PushT, whose quick run is medium's pixel model at quick's planner (env_preset/pusht_quick.yaml,
-# model_env_preset/*_pusht_quick.yaml; docs/evaluation.md section 7j). `encoder=NAME` still wins.
+# everywhere but PushT, whose quick run is medium's model on a coarser pixel token at quick's planner
+# (env_preset/pusht_quick.yaml, model_env_preset/*_pusht_quick.yaml; docs/evaluation.md section 7k). `encoder=NAME`
+# still wins.
 # results.json repeats this note.
 defaults:
   - override /encoder: quick/${env}
