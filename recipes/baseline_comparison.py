@@ -41,6 +41,7 @@ from dinowm_rl.data.atomic import check_replaceable, mark_owned  # noqa: E402
 from dinowm_rl.errors import DinoWMError  # noqa: E402
 from dinowm_rl.evaluation.cells import finished_results, result_config, run_cell  # noqa: E402
 from dinowm_rl.evaluation.tables import Column, write_tables  # noqa: E402
+from dinowm_rl.models.dinowm import DINOWM_ONLY_OVERRIDES  # noqa: E402
 from dinowm_rl.models.registry import MODELS  # noqa: E402
 from dinowm_rl.runtime import reexec_with_tuned_malloc  # noqa: E402
 from dinowm_rl.train import load_checkpoint  # noqa: E402
@@ -48,9 +49,6 @@ from dinowm_rl.train import load_checkpoint  # noqa: E402
 log = logging.getLogger("baseline_comparison")
 KIND = "baseline_comparison"
 DEFAULT_OUT = "runs/baselines-${preset.name}-seed${seed}"
-#: the main recipe's own DINO-WM sizes and losses that other models do not take (set by tests' tiny configs)
-DINOWM_ONLY = ("model.depth=", "model.heads=", "model.dim_head=", "model.mlp_dim=", "model.latent_norm=",
-               "model.proprio_loss_weight=")
 
 
 def headline(results: dict) -> float:
@@ -82,7 +80,7 @@ def run(models: list[str], envs: list[str], overrides: list[str] = (), finished_
     out = Path(settings.out_dir)
 
     def cell_overrides(model: str, env: str) -> list[str]:
-        own = [o for o in overrides if not (model != "dinowm" and o.startswith(DINOWM_ONLY))]
+        own = [o for o in overrides if not (model != "dinowm" and o.startswith(DINOWM_ONLY_OVERRIDES))]
         data_dir = [o for o in overrides if o.startswith("data.dir=")]
         data = [f"{data_dir[-1]}-{env}"] if data_dir else []
         return [*own, f"model={model}", f"env={env}", *data, f"out_dir={out / env / model}"]

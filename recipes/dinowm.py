@@ -237,24 +237,16 @@ def evaluate(settings: RunConfig, encoder, device, out: Path, dataset=None, worl
 def encoder_fields(info, payload: dict, trained_epochs: int) -> dict:
     """results.json's encoder keys: the frozen encoder the world model planned on, or, for a model
     that learns its own encoder from pixels (the baselines), null, with ``model_note`` saying so,
-    because ``encoder.*`` (and the preset note's encoder) played no part in that run."""
+    because ``encoder.*`` (and the preset note's encoder) played no part in that run. ``encoder_note``
+    says in words what the planned-on encoder's weights were: ``preset_note`` describes the preset's own
+    encoder, which a command-line ``encoder=`` may have replaced."""
     entry = pipeline.checkpoint_entry(payload)
     if entry.inputs != "pixels":
         return {"encoder": info.name, "encoder_weights": info.weights_id, "encoder_pretrained": info.pretrained,
-                "encoder_note": weights_note(info)}
+                "encoder_note": info.weights_note()}
     return {"encoder": None, "encoder_weights": None, "encoder_pretrained": False,
             "model_note": f"model={entry.name} learns its own encoder from pixels, trained from scratch for "
                           f"{trained_epochs} epochs: the encoder named in preset_note was not used"}
-
-
-def weights_note(info) -> str:
-    """What the planned-on encoder's weights are, in words for results.json (``preset_note`` describes
-    the preset's own encoder, which a command-line ``encoder=`` may have replaced)."""
-    if info.pretrained:
-        return f"{info.name}: pre-trained weights ({info.weights_id})"
-    if info.weights_id == "none":
-        return f"{info.name}: no weights (a fixed transform of the frame)"
-    return f"{info.name}: UNTRAINED weights ({info.weights_id}); its latents carry no pre-trained features"
 
 
 def _success_on(episodes: list[dict]) -> float:

@@ -4,6 +4,7 @@ from pathlib import Path
 from hydra import compose, initialize_config_dir
 
 import dinowm_rl.config  # noqa: F401  (registers the schema the config tree composes against)
+from dinowm_rl.models.dinowm import DINOWM_ONLY_OVERRIDES
 
 CONF = Path(__file__).resolve().parents[1] / "recipes" / "conf"
 
@@ -24,8 +25,7 @@ TINY = [
 
 
 #: TINY's DINO-WM-only keys, its predictor's sizes and losses (other models do not have these keys)
-DINOWM_ONLY = ("model.depth=", "model.heads=", "model.dim_head=", "model.mlp_dim=", "model.latent_norm=",
-               "model.proprio_loss_weight=")
+DINOWM_ONLY = DINOWM_ONLY_OVERRIDES
 
 
 def tiny_config(tmp_path, *overrides, drop: tuple[str, ...] = ()):

@@ -128,10 +128,9 @@ def test_results_say_in_words_whether_the_encoder_was_pretrained_untrained_or_we
 
     from dinowm_rl.encoders import make_encoder
 
-    note = load_recipe("dinowm").weights_note
     untrained = make_encoder("resnet18", resolution=32, weights="random", seed=3).info
-    assert note(untrained) == ("resnet18: UNTRAINED weights (random:seed=3); its latents carry no "
+    assert untrained.weights_note() == ("resnet18: UNTRAINED weights (random:seed=3); its latents carry no "
                                "pre-trained features")
-    assert note(make_encoder("pixels", resolution=32, grid=4).info) == "pixels: no weights (a fixed transform of the frame)"
+    assert make_encoder("pixels", resolution=32, grid=4).info.weights_note() == "pixels: no weights (a fixed transform of the frame)"
     loaded = dataclasses.replace(untrained, weights_id="/weights/resnet18-f37072fd.pth")
-    assert note(loaded) == "resnet18: pre-trained weights (/weights/resnet18-f37072fd.pth)"
+    assert loaded.weights_note() == "resnet18: pre-trained weights (/weights/resnet18-f37072fd.pth)"

@@ -46,6 +46,14 @@ class EncoderInfo:
         """Whether the latents come from pre-trained weights (not random ones, and not a weight-free encoder)."""
         return not (self.weights_id.startswith("random") or self.weights_id == "none")
 
+    def weights_note(self) -> str:
+        """:attr:`pretrained` in words, naming the encoder (results.json's ``encoder_note``)."""
+        if self.pretrained:
+            return f"{self.name}: pre-trained weights ({self.weights_id})"
+        if self.weights_id == "none":
+            return f"{self.name}: no weights (a fixed transform of the frame)"
+        return f"{self.name}: UNTRAINED weights ({self.weights_id}); its latents carry no pre-trained features"
+
     def cache_key(self) -> str:
         """Folder name of this encoder's latent cache: readable prefix + hash of the identity.
 

@@ -10,6 +10,11 @@ from dinowm_rl.config import NON_NEGATIVE, POSITIVE, Checked, check_that, one_of
 from dinowm_rl.models.registry import ModelDims, ModelEntry
 from dinowm_rl.models.world_model import DinoWorldModel, WorldModelConfig
 
+#: command-line overrides of DINO-WM's predictor sizes and losses, which a run of another model drops
+#: (recipes/baseline_comparison.py, the tests' tiny configs): other models lack these keys or use them otherwise
+DINOWM_ONLY_OVERRIDES = ("model.depth=", "model.heads=", "model.dim_head=", "model.mlp_dim=", "model.latent_norm=",
+                         "model.proprio_loss_weight=")
+
 
 @dataclass
 class DinoWMOptions(Checked):

@@ -7,4 +7,4 @@
 # episodes of eval.seed=0 and 1 (the tuning sets); the reported figure uses the default eval.seed=1000.
 preset:
   note: "CPU smoke scale on PushT: pixels encoder (no weights: the 64 px frame blurred and pooled to a 192-d token), 1000 x 60-step trajectories, DINO-WM with a 4-block predictor (latent_norm=scale, proprio_loss_weight=1), 10 epochs with a cosine lr, CEM horizon 3, 96x5, bf16 where native (else fp32), 50 episodes (simulator oracle on the first 10)"
-data: {n_episodes: 1000, steps: 60, workers: 2}
+data: {n_episodes: 1000, workers: 2}   # steps: quick's 60
