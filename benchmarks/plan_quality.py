@@ -88,12 +88,12 @@ def final_cost(env, state, plan: torch.Tensor) -> torch.Tensor:
 def with_reachable_goals(env, state, horizon: int, generator: torch.Generator):
     """``state`` with each goal replaced by where a known action sequence leads: ``(state, actions)``."""
     e, a = state.batch_size[0], env.action_spec.shape[-1]
-    known = env.action_spec.project(torch.randn(e, horizon, a, generator=generator))
+    known = env.action_spec.project(torch.randn(e, horizon, a, generator=generator).to(env.device))
     td = state.clone()
     for t in range(horizon):
         td = env.step(td.set("action", known[:, t]))["next"]
     idx = (td["history_len"] - 1).squeeze(-1)
-    rows = torch.arange(e)
+    rows = torch.arange(e, device=env.device)
     state["goal_visual"] = td["visual_history"][rows, idx]
     state["goal_proprio"] = td["proprio_history"][rows, idx]
     idx0 = (state["history_len"] - 1).squeeze(-1)
@@ -103,28 +103,28 @@ def with_reachable_goals(env, state, horizon: int, generator: torch.Generator):
     return state, known
 
 
-def random_states(args, generator):
+def random_states(args, generator, device):
     cfg = WorldModelConfig(emb_dim=args.emb_dim, num_patches=args.num_patches, history=args.history,
                            action_dim=10, proprio_dim=4, depth=args.depth, heads=args.heads,
                            dim_head=args.dim_head, mlp_dim=args.mlp_dim)
-    model = DinoWorldModel(cfg).eval()
-    env = DinoWMEnv(model, -3 * torch.ones(10), 3 * torch.ones(10), precision=args.precision)
+    model = DinoWorldModel(cfg).eval().to(device)  # initialised on the CPU: the same weights on any device
+    env = DinoWMEnv(model, -3 * torch.ones(10), 3 * torch.ones(10), precision=args.precision, device=device)
     s, h = args.states, args.history
-    visual = torch.randn(s, h, cfg.num_patches, cfg.emb_dim, generator=generator)
-    proprio = torch.randn(s, h, 4, generator=generator)
-    actions = env.action_spec.project(torch.randn(s, h - 1, 10, generator=generator))
+    visual = torch.randn(s, h, cfg.num_patches, cfg.emb_dim, generator=generator).to(device)
+    proprio = torch.randn(s, h, 4, generator=generator).to(device)
+    actions = env.action_spec.project(torch.randn(s, h - 1, 10, generator=generator).to(device))
     state = env.make_state(visual, proprio, actions, visual[:, -1], proprio[:, -1])
     return env, state, cfg
 
 
-def checkpoint_states(args, generator):
+def checkpoint_states(args, generator, device):
     from dinowm_rl.config import validate_config
     from dinowm_rl.data.dataset import TrajectoryDataset
     from dinowm_rl.data.normalization import Normalizer
     from dinowm_rl.data.windows import FrameskipWindows
     from dinowm_rl.pipeline import build_encoder, load_world_model, make_eval_env, normalized_action_bounds, open_latents
 
-    model, payload = load_world_model(args.checkpoint)
+    model, payload = load_world_model(args.checkpoint, device=device)
     tree = dict(payload["config"])  # asdict(RunConfig): fold the groups' options back in
     for group in ("env", "encoder", "model"):
         tree[group] = {**tree[group], **tree.pop(f"{group}_options", {})}
@@ -134,7 +134,7 @@ def checkpoint_states(args, generator):
     real_env = make_eval_env(cfg)
     low, high = normalized_action_bounds(real_env, cfg.env.frameskip, action_norm)
     real_env.close()
-    env = DinoWMEnv(model, low, high, alpha=cfg.env.alpha, precision=args.precision)
+    env = DinoWMEnv(model, low, high, alpha=cfg.env.alpha, precision=args.precision, device=device)
     dataset = TrajectoryDataset(cfg.data.dir)
     latents = open_latents(cfg, dataset, build_encoder(cfg))
     h, fs = wm_cfg.history, cfg.env.frameskip
@@ -146,6 +146,7 @@ def checkpoint_states(args, generator):
     visual = latents[frame_rows].float()  # (S, H, P, E)
     proprio = proprio_norm.normalize(dataset.proprio[frame_rows].float())
     actions = action_norm.normalize(dataset.actions[action_rows].float()).flatten(-2)
+    visual, proprio, actions = visual.to(device), proprio.to(device), actions.to(device)
     state = env.make_state(visual, proprio, actions, visual[:, -1], proprio[:, -1])
     return env, state, wm_cfg
 
@@ -193,6 +194,7 @@ def build_parser():
     p.add_argument("--precision", choices=["fp32", "bf16"], default="fp32")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--threads", type=int, default=0)
+    p.add_argument("--device", default="cpu", help="cpu or cuda[:N] (weights, states and goals are drawn on the CPU)")
     return p
 
 
@@ -200,10 +202,10 @@ def main(argv: list[str] | None = None) -> dict:
     args = build_parser().parse_args(argv)
     if args.threads:
         torch.set_num_threads(args.threads)
-    device = torch.device("cpu")
+    device = torch.device(args.device)
     torch.manual_seed(args.seed)
     generator = torch.Generator().manual_seed(args.seed)
-    env, state, cfg = (checkpoint_states if args.checkpoint else random_states)(args, generator)
+    env, state, cfg = (checkpoint_states if args.checkpoint else random_states)(args, generator, device)
     state, known = with_reachable_goals(env, state, args.horizon, generator)
     top_k = args.top_k or max(2, args.samples // 10)
     budgets = sorted({int(b) for b in args.budgets.split(",")})
@@ -239,7 +241,8 @@ def main(argv: list[str] | None = None) -> dict:
                    "states_source": "checkpoint" if args.checkpoint else "random-weight model, random start latents",
                    "goals": "reached by known action sequences through the model (a zero-cost plan exists)",
                    "final_cost": "mean over states of the plan's final latent goal distance, rolled out in fp32",
-                   "malloc_tuned": malloc_tuned(), "threads": torch.get_num_threads()},
+                   "malloc_tuned": malloc_tuned(), "threads": torch.get_num_threads(), "torch": torch.__version__,
+                   "gpu": torch.cuda.get_device_name(device) if device.type == "cuda" else None},
         "initial_cost": float(state["goal_distance"].mean()),
         "known_sequence_cost": float(final_cost(env, state, known).mean()),
         "cem_anchor": {k: anchor[k] for k in ("iterations", "seconds", "flops", "final_cost")},
