@@ -60,7 +60,7 @@ print(json.dumps({"torch": torch.__version__, "cuda": torch.version.cuda, "cuda_
 """
 
 #: results.json fields the recipe steps keep
-RESULT_KEYS = ("device", "encoder", "encoder_pretrained", "success_rate", "random_success_rate", "do_nothing_success_rate",
+RESULT_KEYS = ("device", "encoder", "encoder_note", "encoder_pretrained", "success_rate", "random_success_rate", "do_nothing_success_rate",
                "final_val_loss", "plan_seconds", "timings", "wall_time_s", "n_episodes", "preset", "sizes")
 
 

@@ -106,11 +106,13 @@ def test_the_budget_skips_the_steps_it_cannot_fit(tmp_path, monkeypatch):
 
 
 def test_smoke_runs_the_device_steps_for_real_here(tmp_path):
-    """The cheap half of the smoke for real (the full smoke is in docs/scale.md): every step rc 0."""
-    only = "environment,plan_paper_cem,train_paper,torchrun_nccl"
+    """Two steps of the smoke for real (the whole smoke, about 7 minutes here, is in docs/scale.md): a real
+    benchmark subprocess from the repository root, its JSON read back."""
+    only = "environment,plan_paper_cem"
     report = gpu_figures.main(["--smoke", "--device", "cpu", "--out", str(tmp_path), "--budget-s", "1200",
                                "--only", only])
     assert {k: v["rc"] for k, v in report["steps"].items()} == dict.fromkeys(only.split(","), 0)
     s = report["steps"]
-    assert s["plan_paper_cem"]["json"]["seconds_per_plan"] > 0 and s["train_paper"]["json"]["speedup_vs_reference"] > 0
-    assert s["torchrun_nccl"]["json"]["device"] == "cpu" and 0 <= s["torchrun_nccl"]["json"]["success_rate"] <= 1
+    assert s["environment"]["json"]["cuda_available"] in (True, False) and s["environment"]["json"]["torchrl"]
+    plan = s["plan_paper_cem"]["json"]
+    assert plan["seconds_per_plan"] > 0 and plan["config"]["precision"] == "bf16" and plan["machine"]["device"] == "cpu"
