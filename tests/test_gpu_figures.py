@@ -69,6 +69,8 @@ def test_recipe_steps_compose_and_validate(tmp_path, smoke, name):
         assert cfg.train.precision == "bf16" and cfg.train.compile is True
     if not smoke:
         assert cfg.encoder.resolution == 196 and cfg.model_options["depth"] == 6
+    assert cfg.data.dir == str(tmp_path / "data")  # torchrun_nccl reuses recipe_cuda's dataset and latent cache
+    assert "stages" not in " ".join(overrides)
 
 
 def fake_steps(tmp_path, quick=True):
