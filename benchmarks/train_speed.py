@@ -25,6 +25,7 @@ token of 512, depth 2); ``--size quick_dinov2`` the earlier quick preset's (84 p
     python benchmarks/train_speed.py                         # paper size, CPU, fp32
     python benchmarks/train_speed.py --size quick --steps 20
     python benchmarks/train_speed.py --device cuda --precision bf16 --batch 32 --steps 50
+    python benchmarks/train_speed.py --device cuda --precision bf16 --compile   # torch.compile'd predictor
 """
 from __future__ import annotations
 
@@ -42,6 +43,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))  # plan_speed.py, also 
 from dinowm_rl import DinoWorldModel, WorldModelConfig  # noqa: E402
 from dinowm_rl.encoders import make_encoder  # noqa: E402
 from dinowm_rl.models.decoder import TransposedConvDecoder, to_unit  # noqa: E402
+from dinowm_rl.pipeline import compile_model  # noqa: E402
 from dinowm_rl.runtime import malloc_tuned, reexec_with_tuned_malloc  # noqa: E402
 from plan_speed import peak_memory_bytes, sync  # noqa: E402
 
@@ -70,6 +72,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--precision", choices=("fp32", "bf16"), default="fp32", help="autocast of both steps' forward")
     p.add_argument("--decoder-channels", type=int, default=64)
     p.add_argument("--device", default="cpu")
+    p.add_argument("--compile", action="store_true",
+                   help="torch.compile the predictor as train.compile=true does (every variant uses it; the warm-up "
+                        "step compiles, untimed)")
     p.add_argument("--threads", type=int, default=0, help="CPU threads (0: torch's default)")
     p.add_argument("--no-reference", action="store_true", help="time our step only")
     p.add_argument("--with-decoder", action="store_true",
@@ -111,6 +116,8 @@ def main(argv: list[str] | None = None) -> dict:
     cfg = WorldModelConfig(emb_dim=e, num_patches=p, history=h, action_dim=10, proprio_dim=4, depth=size["depth"],
                            heads=size["heads"], dim_head=size["dim_head"], mlp_dim=size["mlp_dim"])
     model = DinoWorldModel(cfg).to(device).train()
+    if args.compile:
+        compile_model(model)
     optimizer = torch.optim.AdamW(model.parameters(), lr=5e-5)
     autocast = lambda: torch.autocast(device.type, dtype=torch.bfloat16, enabled=args.precision == "bf16")  # noqa: E731
     latents = torch.randn(b, h + 1, p, e, device=device)
@@ -128,6 +135,7 @@ def main(argv: list[str] | None = None) -> dict:
     ours_times = []
     result = {
         "size": args.size, **size, "patches": p, "batch": b, "steps": args.steps, "precision": args.precision,
+        "compile": args.compile,
         "device": str(device), "threads": torch.get_num_threads(), "torch": torch.__version__,
         "processor": platform.processor(), "malloc_tuned": malloc_tuned(),
         "peak_memory_bytes": peak_memory_bytes(device),
