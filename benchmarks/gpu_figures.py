@@ -88,21 +88,22 @@ def plan_sizes(paper: bool, smoke: bool) -> list[str]:
 
 
 def recipe_overrides(device: str, smoke: bool, work: Path, name: str) -> list[str]:
-    """A small PushT run of the recipe with the paper's encoder architecture (random weights)."""
-    common = ["env=pusht", "encoder=dinov2_vits14", "encoder.weights=random", f"device={device}", "progress=false",
-              f"out_dir={work / name}", f"data.dir={work / 'data'}", "eval.oracle=false", "eval.video_episodes=1",
-              "data.workers=4"]
+    """The recipe on PushT, writing under ``work``: the tests' tiny run (smoke), or a small run with the
+    paper's encoder architecture (random weights) and predictor."""
+    where = [f"device={device}", f"out_dir={work / name}", f"data.dir={work / 'data'}", "eval.oracle=false"]
     if smoke:
-        return common + ["env.render_size=28", "encoder.resolution=28", "data.n_episodes=6", "data.steps=30",
-                         "data.workers=1", "model.depth=1", "model.heads=2", "model.dim_head=8", "model.mlp_dim=32",
-                         "train.epochs=1", "train.batch_size=8", "train.max_steps_per_epoch=3", "train.val_max_batches=2",
-                         "planner.num_candidates=8", "planner.top_k=2", "planner.optim_steps=2", "planner.horizon=2",
-                         "eval.n_episodes=2", "eval.budget=10", "eval.parallel=2"]
-    # paper encoder and predictor; 40 trajectories, one short epoch, quick's planner on 10 episodes
-    return common + ["env.render_size=224", "encoder.resolution=196", "data.n_episodes=40", "data.steps=40",
-                     "model.depth=6", "model.heads=16", "model.dim_head=64", "model.mlp_dim=2048",
-                     "train.epochs=1", "train.max_steps_per_epoch=200", "train.val_max_batches=5",
-                     "eval.n_episodes=10", "eval.parallel=10"]
+        # imported here only: the script itself needs no third-party package, so that a broken install is
+        # reported by the steps (the environment step first), not by a crash before any JSON is written
+        sys.path.insert(0, str(ROOT))
+        from dinowm_rl.config import TINY_OVERRIDES
+
+        return [*TINY_OVERRIDES, *where]
+    # 40 trajectories, one short epoch, quick's planner on 10 episodes
+    return [*where, "env=pusht", "encoder=dinov2_vits14", "encoder.weights=random", "progress=false",
+            "env.render_size=224", "encoder.resolution=196", "data.n_episodes=40", "data.steps=40", "data.workers=4",
+            "model.depth=6", "model.heads=16", "model.dim_head=64", "model.mlp_dim=2048",
+            "train.epochs=1", "train.max_steps_per_epoch=200", "train.val_max_batches=5",
+            "eval.n_episodes=10", "eval.parallel=10", "eval.video_episodes=1"]
 
 
 def build_steps(device: str, smoke: bool, work: Path) -> list[Step]:

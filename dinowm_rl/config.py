@@ -25,6 +25,22 @@ from dinowm_rl.errors import ConfigError
 
 STAGES = ("generate", "encode", "train", "evaluate")
 
+#: Command-line overrides of the smallest run that still exercises every stage, in seconds on one CPU:
+#: the tests' tiny runs (tests/helpers.py) and ``benchmarks/gpu_figures.py --smoke``. They keep an
+#: untrained DINOv2 patch encoder, whose patches the mask, decoder and shared-prefix tests need, and the
+#: paper's losses, one collection process and a constant lr, which PushT's quick files change
+#: (env_preset/pusht_quick.yaml, model_env_preset/dinowm_pusht_quick.yaml).
+TINY_OVERRIDES = (
+    "preset=quick", "encoder=dinov2_vits14", "progress=false", "env.render_size=28", "encoder.resolution=28",
+    "encoder.weights=random",
+    "encoder.batch_size=32", "data.n_episodes=6", "data.steps=30", "data.workers=1", "model.depth=1", "model.heads=2",
+    "model.dim_head=8", "model.mlp_dim=32", "model.latent_norm=none", "model.proprio_loss_weight=0.0",
+    "train.epochs=1", "train.lr_schedule=constant", "train.batch_size=8", "train.max_steps_per_epoch=3",
+    "train.val_max_batches=2", "train.checkpoint_every=0", "planner.num_candidates=8", "planner.top_k=2",
+    "planner.optim_steps=2", "planner.horizon=2", "eval.n_episodes=2", "eval.budget=10", "eval.parallel=2",
+    "eval.video_episodes=1",
+)
+
 
 # -- field checks -------------------------------------------------------------------------------
 def check_that(predicate, allowed: str) -> dict:

@@ -3,25 +3,13 @@ from pathlib import Path
 
 from hydra import compose, initialize_config_dir
 
-import dinowm_rl.config  # noqa: F401  (registers the schema the config tree composes against)
+from dinowm_rl.config import TINY_OVERRIDES  # also registers the schema the config tree composes against
 from dinowm_rl.models.dinowm import DINOWM_ONLY_OVERRIDES
 
 CONF = Path(__file__).resolve().parents[1] / "recipes" / "conf"
 
-# The tests' tiny runs keep an (untrained) DINOv2 patch encoder, whose patches the mask, decoder and
-# shared-prefix tests need; the quick preset itself encodes with a pooled ResNet-18, and with pixels on PushT
-# (tests/test_presets.py). They also keep the paper's losses, one collection process and a constant lr, which
-# PushT's quick files change (env_preset/pusht_quick.yaml, model_env_preset/dinowm_pusht_quick.yaml).
-TINY = [
-    "preset=quick", "encoder=dinov2_vits14", "progress=false", "env.render_size=28", "encoder.resolution=28",
-    "encoder.weights=random",
-    "encoder.batch_size=32", "data.n_episodes=6", "data.steps=30", "data.workers=1", "model.depth=1", "model.heads=2",
-    "model.dim_head=8", "model.mlp_dim=32", "model.latent_norm=none", "model.proprio_loss_weight=0.0",
-    "train.epochs=1", "train.lr_schedule=constant", "train.batch_size=8", "train.max_steps_per_epoch=3",
-    "train.val_max_batches=2", "train.checkpoint_every=0", "planner.num_candidates=8", "planner.top_k=2",
-    "planner.optim_steps=2", "planner.horizon=2", "eval.n_episodes=2", "eval.budget=10", "eval.parallel=2",
-    "eval.video_episodes=1",
-]
+#: the tiny runs' overrides (their reasons are at dinowm_rl.config.TINY_OVERRIDES)
+TINY = list(TINY_OVERRIDES)
 
 
 #: TINY's DINO-WM-only keys, its predictor's sizes and losses (other models do not have these keys)
