@@ -39,15 +39,19 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import shutil
+import signal
 import subprocess
 import sys
 import tempfile
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 BENCH = ROOT / "benchmarks"
+#: gpu_figures.json's own mark: a file of that name without it is someone else's and is never replaced
+CREATED_BY = "dinowm-rl benchmarks/gpu_figures.py"
 
 ENVIRONMENT = """
 import json, torch, torchrl, tensordict
@@ -74,7 +78,6 @@ class Step:
     argv: list[str]
     timeout_s: float
     results_json: Path | None = None  # None: the last stdout line that parses as a JSON object
-    env: dict = field(default_factory=dict)
 
 
 def plan_sizes(paper: bool, smoke: bool) -> list[str]:
@@ -162,25 +165,42 @@ def last_json(text: str) -> dict | None:
 
 
 def write_json(path: Path, payload: dict) -> None:
-    """Atomically: a reader (or a machine taken back mid-run) never sees half a file."""
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
-    with os.fdopen(fd, "w") as f:
-        json.dump(payload, f, indent=1)
+    """Write to a temporary sibling, then rename it onto ``path``: a kill at any moment leaves the
+    previous version or the new one. (dinowm_rl.data.atomic does the same, but importing it imports
+    torch: this script imports nothing third-party, see :func:`recipe_overrides`.)"""
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    tmp.write_text(json.dumps(payload, indent=1))
     os.replace(tmp, path)
+
+
+def check_ours(path: Path) -> None:
+    """Refuse to replace a ``gpu_figures.json`` that this script did not write."""
+    if not path.exists():
+        return
+    try:
+        ours = json.loads(path.read_text()).get("created_by") == CREATED_BY
+    except (OSError, ValueError, AttributeError):
+        ours = False
+    if not ours:
+        raise SystemExit(f"--out: {str(path)!r} exists and was not written by benchmarks/gpu_figures.py; "
+                         "refusing to replace it. Choose another --out folder.")
 
 
 def run_step(step: Step, seconds: float, log) -> dict:
     log.write(f"\n===== {step.name}: {' '.join(step.argv)}\n")
     log.flush()
     start = time.perf_counter()
+    # its own process group, so that a time-out also ends what the step started (torchrun's workers,
+    # collection and roll-out processes), which would otherwise hold the GPU during the next steps
+    proc = subprocess.Popen(step.argv, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            env={**os.environ, "PYTHONUNBUFFERED": "1"}, start_new_session=True)
     try:
-        proc = subprocess.run(step.argv, cwd=ROOT, capture_output=True, text=True, timeout=seconds,
-                              env={**os.environ, "PYTHONUNBUFFERED": "1", **step.env})
-        rc, out, err = proc.returncode, proc.stdout, proc.stderr
-    except subprocess.TimeoutExpired as exc:
+        out, err = proc.communicate(timeout=seconds)
+        rc = proc.returncode
+    except subprocess.TimeoutExpired:
+        os.killpg(proc.pid, signal.SIGKILL)
+        out, err = proc.communicate()
         rc = "timeout"
-        out = exc.stdout.decode() if isinstance(exc.stdout, bytes) else (exc.stdout or "")
-        err = exc.stderr.decode() if isinstance(exc.stderr, bytes) else (exc.stderr or "")
     wall = time.perf_counter() - start
     log.write(out + ("\n----- stderr\n" + err if err else ""))
     log.flush()
@@ -213,13 +233,22 @@ def main(argv: list[str] | None = None) -> dict:
     args = build_parser().parse_args(argv)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    work = Path(tempfile.mkdtemp(prefix="gpu_figures_"))
+    check_ours(out / "gpu_figures.json")
+    work = Path(tempfile.mkdtemp(prefix="gpu_figures_"))  # the recipe steps' data and runs, removed at the end
+    try:
+        return run_steps(args, out, work)
+    finally:
+        shutil.rmtree(work, ignore_errors=True)
+
+
+def run_steps(args, out: Path, work: Path) -> dict:
     steps = build_steps(args.device, args.smoke, work)
     wanted = {s.strip() for s in args.only.split(",") if s.strip()}
     unknown = wanted - {s.name for s in steps}
     if unknown:
         raise SystemExit(f"--only: unknown step(s) {sorted(unknown)}; the steps are {[s.name for s in steps]}")
-    report = {"device": args.device, "smoke": args.smoke, "budget_s": args.budget_s, "steps": {}}
+    report = {"created_by": CREATED_BY, "device": args.device, "smoke": args.smoke, "budget_s": args.budget_s,
+              "steps": {}}
     deadline = time.perf_counter() + args.budget_s
     with open(out / "gpu_figures.log", "a") as log:
         for step in steps:

@@ -119,3 +119,39 @@ def test_smoke_runs_the_device_steps_for_real_here(tmp_path):
     assert s["environment"]["json"]["cuda_available"] in (True, False) and s["environment"]["json"]["torchrl"]
     plan = s["plan_paper_cem"]["json"]
     assert plan["seconds_per_plan"] > 0 and plan["config"]["precision"] == "bf16" and plan["machine"]["device"] == "cpu"
+
+
+def test_a_time_out_ends_the_processes_the_step_started(tmp_path, monkeypatch):
+    import os
+    import time
+
+    pid_file = tmp_path / "grandchild.pid"
+    spawn = ("import subprocess, sys, time; p = subprocess.Popen([sys.executable, '-c', 'import time; time.sleep(60)']); "
+             f"open({str(pid_file)!r}, 'w').write(str(p.pid)); time.sleep(60)")
+    step = gpu_figures.Step("spawns", "leaves a grandchild", [sys.executable, "-c", spawn], 60)
+    monkeypatch.setattr(gpu_figures, "build_steps", lambda device, smoke, work: [step])
+    report = gpu_figures.main(["--out", str(tmp_path / "out"), "--budget-s", "5", "--min-step-s", "0"])
+    assert report["steps"]["spawns"]["rc"] == "timeout"
+    pid = int(pid_file.read_text())
+    for _ in range(50):  # killed with its group; reaped by init shortly after
+        try:
+            os.kill(pid, 0)
+        except ProcessLookupError:
+            break
+        if open(f"/proc/{pid}/stat").read().split()[2] == "Z":
+            break
+        time.sleep(0.1)
+    else:
+        raise AssertionError(f"the step's child process {pid} outlived the step's time-out")
+
+
+def test_a_gpu_figures_json_it_did_not_write_is_refused_and_kept(tmp_path, monkeypatch):
+    monkeypatch.setattr(gpu_figures, "build_steps", lambda device, smoke, work: fake_steps(tmp_path)[2:3])
+    foreign = tmp_path / "gpu_figures.json"
+    foreign.write_text('{"mine": true}')
+    with pytest.raises(SystemExit, match="not written by benchmarks/gpu_figures.py"):
+        gpu_figures.main(["--out", str(tmp_path)])
+    assert foreign.read_text() == '{"mine": true}'
+    first = gpu_figures.main(["--out", str(tmp_path / "ours")])
+    again = gpu_figures.main(["--out", str(tmp_path / "ours")])  # its own file: replaced
+    assert first["steps"] == {"fine": first["steps"]["fine"]} and again["steps"]["fine"]["rc"] == 0
