@@ -30,6 +30,7 @@ from dinowm_rl.errors import DinoWMError
 from dinowm_rl.evaluation import plot_losses, write_episode_video
 from dinowm_rl.evaluation.setup import planning_model_env, prepare_evaluation
 from dinowm_rl.evaluation.runner import run_oracle_protocol, score_start_states
+from dinowm_rl.models.registry import MODELS
 from dinowm_rl.runtime import malloc_tuned, reexec_with_tuned_malloc, resolve_precision
 from dinowm_rl.train.distributed import World, init_distributed, shutdown_distributed
 
@@ -52,7 +53,11 @@ def run(cfg: DictConfig) -> dict:
     # The frozen encoder, built first so that bad weights fail before any generation.
     encoder = pipeline.build_encoder(settings, device) if stages - {"generate"} else None
     if encoder is not None:
-        log.info("encoder %s, weights %s", encoder.info.name, encoder.info.weights_id)
+        if MODELS.get(settings.model.name).inputs == "pixels":
+            log.info("model=%s learns its own encoder from pixels: the frozen encoder %s (weights %s) is not used",
+                     settings.model.name, encoder.info.name, encoder.info.weights_id)
+        else:
+            log.info("encoder %s, weights %s", encoder.info.name, encoder.info.weights_id)
 
     # 1. Offline data: scripted exploration in the real env, stored as a TorchRL memmap storage.
     #    Opened (and checked) once; later stages reuse it.

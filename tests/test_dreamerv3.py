@@ -1,5 +1,7 @@
 """model=dreamerv3, the DreamerV3-style baseline from TorchRL's RSSM pieces: its loss trains, its
 model env is a valid TorchRL env, CEM lowers its goal distance, its checkpoint rebuilds it."""
+import logging
+
 import pytest
 import torch
 from tensordict import TensorDict
@@ -115,7 +117,8 @@ def test_a_frame_size_the_stages_cannot_halve_is_refused_before_any_data(tmp_pat
     assert not (tmp_path / "data").exists()
 
 
-def test_trains_and_plans_through_the_recipe_and_rebuilds_from_its_checkpoint(tmp_path):
+def test_trains_and_plans_through_the_recipe_and_rebuilds_from_its_checkpoint(tmp_path, caplog):
+    caplog.set_level(logging.INFO, logger="dinowm")
     recipe = load_recipe("dinowm")
     overrides = ["env=point", "model=dreamerv3", "model.depth=4", "model.stages=2", "model.rnn_hidden_dim=16",
                  "model.hidden_dim=16", "model.categoricals=4", "model.classes=4", "eval.video_episodes=0"]
@@ -127,5 +130,8 @@ def test_trains_and_plans_through_the_recipe_and_rebuilds_from_its_checkpoint(tm
     # it learns its own encoder: results.json does not claim the preset's frozen encoder
     assert results["encoder"] is None and results["encoder_pretrained"] is False
     assert "model=dreamerv3 learns its own encoder" in results["model_note"]
+    # and so does the log: the frozen encoder it builds is named as unused, not as the model's
+    assert "model=dreamerv3 learns its own encoder from pixels: the frozen encoder" in caplog.text
+    assert not [m for m in caplog.messages if m.startswith("encoder ")]
     again = recipe.run(tiny_config(tmp_path, *overrides, "stages=[evaluate]", drop=DINOWM_ONLY))
     assert again["episodes"] == results["episodes"]
