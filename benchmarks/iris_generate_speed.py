@@ -20,14 +20,18 @@ planner.num_candidates at quick), random weights.
 """
 from __future__ import annotations
 
-import argparse
-import json
-import time
-
-import torch
-
-from dinowm_rl.models.iris import IrisWorldModel
 from dinowm_rl.runtime import reexec_with_tuned_malloc
+
+if __name__ == "__main__":  # first: a restart (CPU allocator setting, dinowm_rl/runtime.py) then repeats no import
+    reexec_with_tuned_malloc()
+
+import argparse  # noqa: E402
+import json  # noqa: E402
+import time  # noqa: E402
+
+import torch  # noqa: E402
+
+from dinowm_rl.models.iris import IrisWorldModel  # noqa: E402
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -87,5 +91,4 @@ def main(argv: list[str] | None = None) -> dict:
 
 
 if __name__ == "__main__":
-    reexec_with_tuned_malloc()
     main()

@@ -14,14 +14,19 @@ line per model and one JSON object on its last line, ``{name: {"params", "sample
 """
 from __future__ import annotations
 
-import argparse
-import json
-import sys
-import time
-from pathlib import Path
+from dinowm_rl.runtime import reexec_with_tuned_malloc
 
-import torch
-from tensordict import TensorDict
+if __name__ == "__main__":  # first: a restart (CPU allocator setting, dinowm_rl/runtime.py) then repeats no import
+    reexec_with_tuned_malloc()
+
+import argparse  # noqa: E402
+import json  # noqa: E402
+import sys  # noqa: E402
+import time  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+import torch  # noqa: E402
+from tensordict import TensorDict  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "recipes"))
 from encoder_ablation import compose_config  # noqa: E402
@@ -30,7 +35,6 @@ from dinowm_rl import pipeline  # noqa: E402
 from dinowm_rl.config import validate_config  # noqa: E402
 from dinowm_rl.envs import make_env  # noqa: E402
 from dinowm_rl.models.registry import MODELS, ModelDims  # noqa: E402
-from dinowm_rl.runtime import reexec_with_tuned_malloc  # noqa: E402
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -103,5 +107,4 @@ def main(argv: list[str] | None = None) -> dict:
 
 
 if __name__ == "__main__":
-    reexec_with_tuned_malloc()
     main()

@@ -25,20 +25,25 @@ Prints one line per run, then one JSON object on the last line.
 """
 from __future__ import annotations
 
-import argparse
-import json
-import sys
-import time
-from pathlib import Path
+from dinowm_rl.runtime import reexec_with_tuned_malloc
 
-import torch
+if __name__ == "__main__":  # first: a restart (CPU allocator setting, dinowm_rl/runtime.py) then repeats no import
+    reexec_with_tuned_malloc()
+
+import argparse  # noqa: E402
+import json  # noqa: E402
+import sys  # noqa: E402
+import time  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+import torch  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from dinowm_rl import DinoWMEnv, DinoWorldModel, WorldModelConfig  # noqa: E402
 from dinowm_rl.model_env import latent_goal_distance  # noqa: E402
 from dinowm_rl.planners import make_planner  # noqa: E402
-from dinowm_rl.runtime import malloc_tuned, reexec_with_tuned_malloc  # noqa: E402
+from dinowm_rl.runtime import malloc_tuned  # noqa: E402
 from plan_speed import count_flops, planner_options  # noqa: E402  (also registers the CPU attention FLOPs)
 
 DEFAULTS = {"num_patches": 16, "depth": 2, "heads": 4, "dim_head": 64, "mlp_dim": 512}
@@ -254,5 +259,4 @@ def main(argv: list[str] | None = None) -> dict:
 
 
 if __name__ == "__main__":
-    reexec_with_tuned_malloc()
     main()

@@ -24,16 +24,21 @@ CPU, read before the reference run; torch.cuda.max_memory_allocated on CUDA).
 """
 from __future__ import annotations
 
-import argparse
-import dataclasses
-import json
-import platform
-import resource
-import sys
-import time
-from pathlib import Path
+from dinowm_rl.runtime import reexec_with_tuned_malloc
 
-import torch
+if __name__ == "__main__":  # first: a restart (CPU allocator setting, dinowm_rl/runtime.py) then repeats no import
+    reexec_with_tuned_malloc()
+
+import argparse  # noqa: E402
+import dataclasses  # noqa: E402
+import json  # noqa: E402
+import platform  # noqa: E402
+import resource  # noqa: E402
+import sys  # noqa: E402
+import time  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+import torch  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))  # reference_style.py, also when imported by tests
 
@@ -42,7 +47,7 @@ from dinowm_rl.encoders import make_encoder  # noqa: E402
 from dinowm_rl.evaluation.flops import count_flops  # noqa: E402
 from dinowm_rl.model_env import precision_context  # noqa: E402
 from dinowm_rl.planners import PLANNERS, make_planner  # noqa: E402
-from dinowm_rl.runtime import malloc_tuned, reexec_with_tuned_malloc  # noqa: E402
+from dinowm_rl.runtime import malloc_tuned  # noqa: E402
 from reference_style import ReferenceStyleEnv  # noqa: E402
 
 
@@ -291,5 +296,4 @@ def main(argv: list[str] | None = None) -> dict:
 
 
 if __name__ == "__main__":
-    reexec_with_tuned_malloc()  # see dinowm_rl/runtime.py; DINOWM_DEFAULT_MALLOC=1 to compare without
     main()

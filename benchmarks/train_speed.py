@@ -29,14 +29,19 @@ token of 512, depth 2); ``--size quick_dinov2`` the earlier quick preset's (84 p
 """
 from __future__ import annotations
 
-import argparse
-import json
-import platform
-import sys
-import time
-from pathlib import Path
+from dinowm_rl.runtime import reexec_with_tuned_malloc
 
-import torch
+if __name__ == "__main__":  # first: a restart (CPU allocator setting, dinowm_rl/runtime.py) then repeats no import
+    reexec_with_tuned_malloc()
+
+import argparse  # noqa: E402
+import json  # noqa: E402
+import platform  # noqa: E402
+import sys  # noqa: E402
+import time  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+import torch  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))  # plan_speed.py, also when imported by tests
 
@@ -44,7 +49,7 @@ from dinowm_rl import DinoWorldModel, WorldModelConfig  # noqa: E402
 from dinowm_rl.encoders import make_encoder  # noqa: E402
 from dinowm_rl.models.decoder import TransposedConvDecoder, to_unit  # noqa: E402
 from dinowm_rl.pipeline import compile_model  # noqa: E402
-from dinowm_rl.runtime import malloc_tuned, reexec_with_tuned_malloc  # noqa: E402
+from dinowm_rl.runtime import malloc_tuned  # noqa: E402
 from plan_speed import peak_memory_bytes, sync  # noqa: E402
 
 #: model and frame sizes of the two presets (the paper's: REFERENCE.md section 4; quick: preset/quick.yaml)
@@ -204,5 +209,4 @@ def main(argv: list[str] | None = None) -> dict:
 
 
 if __name__ == "__main__":
-    reexec_with_tuned_malloc()
     main()

@@ -20,10 +20,15 @@ interval, so a difference can be told from episode noise.
 """
 from __future__ import annotations
 
-import argparse
-import logging
-import sys
-from pathlib import Path
+from dinowm_rl.runtime import reexec_with_tuned_malloc
+
+if __name__ == "__main__":  # first: a restart (CPU allocator setting, dinowm_rl/runtime.py) then repeats no import
+    reexec_with_tuned_malloc()
+
+import argparse  # noqa: E402
+import logging  # noqa: E402
+import sys  # noqa: E402
+from pathlib import Path  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from dinowm import check_overrides  # noqa: E402
@@ -36,7 +41,6 @@ from dinowm_rl.errors import ConfigError, DinoWMError  # noqa: E402
 from dinowm_rl.evaluation.cells import run_cell  # noqa: E402
 from dinowm_rl.evaluation.tables import VISUAL_ONLY, Column, columns_with_values, write_tables  # noqa: E402
 from dinowm_rl.pipeline import check_encoder_values  # noqa: E402
-from dinowm_rl.runtime import reexec_with_tuned_malloc  # noqa: E402
 
 log = logging.getLogger("ablations")
 KIND = "ablation"
@@ -160,5 +164,4 @@ def main(argv: list[str]) -> None:
 
 
 if __name__ == "__main__":
-    reexec_with_tuned_malloc()
     main(sys.argv[1:])

@@ -26,10 +26,15 @@ registered ones (dinowm, dreamerv3, iris, tdmpc2).
 """
 from __future__ import annotations
 
-import argparse
-import logging
-import sys
-from pathlib import Path
+from dinowm_rl.runtime import reexec_with_tuned_malloc
+
+if __name__ == "__main__":  # first: a restart (CPU allocator setting, dinowm_rl/runtime.py) then repeats no import
+    reexec_with_tuned_malloc()
+
+import argparse  # noqa: E402
+import logging  # noqa: E402
+import sys  # noqa: E402
+from pathlib import Path  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from dinowm import check_overrides  # noqa: E402
@@ -43,7 +48,6 @@ from dinowm_rl.evaluation.cells import finished_results, result_config, run_cell
 from dinowm_rl.evaluation.tables import Column, write_tables  # noqa: E402
 from dinowm_rl.models.dinowm import DINOWM_ONLY_OVERRIDES  # noqa: E402
 from dinowm_rl.models.registry import MODELS  # noqa: E402
-from dinowm_rl.runtime import reexec_with_tuned_malloc  # noqa: E402
 from dinowm_rl.train import load_checkpoint  # noqa: E402
 
 log = logging.getLogger("baseline_comparison")
@@ -162,5 +166,4 @@ def main(argv: list[str]) -> None:
 
 
 if __name__ == "__main__":
-    reexec_with_tuned_malloc()
     main(sys.argv[1:])

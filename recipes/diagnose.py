@@ -25,13 +25,18 @@ checkpoint: ``${out_dir}/checkpoints/last.pt`` or ``eval.checkpoint``. See docs/
 """
 from __future__ import annotations
 
-import logging
-import sys
-import time
-from pathlib import Path
+from dinowm_rl.runtime import reexec_with_tuned_malloc
 
-import hydra
-from omegaconf import DictConfig
+if __name__ == "__main__":  # first: a restart (CPU allocator setting, dinowm_rl/runtime.py) then repeats no import
+    reexec_with_tuned_malloc()
+
+import logging  # noqa: E402
+import sys  # noqa: E402
+import time  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+import hydra  # noqa: E402
+from omegaconf import DictConfig  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from dinowm import CONF, check_overrides  # noqa: E402  (the main recipe's config tree)
@@ -44,7 +49,6 @@ from dinowm_rl.evaluation.diagnosis import (TrueFrameCost, agreement_at_starts, 
                                             prediction_error_by_step, true_frame_agreement)
 from dinowm_rl.evaluation.runner import score_start_states  # noqa: E402
 from dinowm_rl.evaluation.setup import prepare_evaluation, simulator_env  # noqa: E402
-from dinowm_rl.runtime import reexec_with_tuned_malloc  # noqa: E402
 
 log = logging.getLogger("diagnose")
 ROWS = ("model", "perfect_predictor", "oracle_same_planner", "random", "do_nothing")
@@ -202,6 +206,5 @@ def main(cfg: DictConfig) -> None:
 
 
 if __name__ == "__main__":
-    reexec_with_tuned_malloc()
     check_overrides(sys.argv[1:])
     main()

@@ -13,26 +13,31 @@ Each stage does its own work and reads what earlier runs left on disk, checked:
 """
 from __future__ import annotations
 
-import dataclasses
-import logging
-import sys
-import time
-from functools import partial
-from pathlib import Path
+from dinowm_rl.runtime import reexec_with_tuned_malloc
 
-import hydra
-from omegaconf import DictConfig
+if __name__ == "__main__":  # first: a restart (CPU allocator setting, dinowm_rl/runtime.py) then repeats no import
+    reexec_with_tuned_malloc()
 
-from dinowm_rl import pipeline
-from dinowm_rl.config import RunConfig, resolve_device, validate_config
-from dinowm_rl.data.atomic import write_json_atomic
-from dinowm_rl.errors import DinoWMError
-from dinowm_rl.evaluation import plot_losses, write_episode_video
-from dinowm_rl.evaluation.setup import planning_model_env, prepare_evaluation
-from dinowm_rl.evaluation.runner import run_oracle_protocol, score_start_states
-from dinowm_rl.models.registry import MODELS
-from dinowm_rl.runtime import malloc_tuned, reexec_with_tuned_malloc, resolve_precision
-from dinowm_rl.train.distributed import World, init_distributed, shutdown_distributed
+import dataclasses  # noqa: E402
+import logging  # noqa: E402
+import sys  # noqa: E402
+import time  # noqa: E402
+from functools import partial  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+import hydra  # noqa: E402
+from omegaconf import DictConfig  # noqa: E402
+
+from dinowm_rl import pipeline  # noqa: E402
+from dinowm_rl.config import RunConfig, resolve_device, validate_config  # noqa: E402
+from dinowm_rl.data.atomic import write_json_atomic  # noqa: E402
+from dinowm_rl.errors import DinoWMError  # noqa: E402
+from dinowm_rl.evaluation import plot_losses, write_episode_video  # noqa: E402
+from dinowm_rl.evaluation.setup import planning_model_env, prepare_evaluation  # noqa: E402
+from dinowm_rl.evaluation.runner import run_oracle_protocol, score_start_states  # noqa: E402
+from dinowm_rl.models.registry import MODELS  # noqa: E402
+from dinowm_rl.runtime import malloc_tuned, resolve_precision  # noqa: E402
+from dinowm_rl.train.distributed import World, init_distributed, shutdown_distributed  # noqa: E402
 
 log = logging.getLogger("dinowm")
 
@@ -353,6 +358,5 @@ def main(cfg: DictConfig) -> None:
 
 
 if __name__ == "__main__":
-    reexec_with_tuned_malloc()  # CPU allocator setting, see dinowm_rl/runtime.py
     check_overrides(sys.argv[1:])
     main()

@@ -9,17 +9,20 @@ checkpoints/ (last.pt, world_model.safetensors + .json). See recipes/dinowm.py f
 """
 from __future__ import annotations
 
-import sys
-from pathlib import Path
+from dinowm_rl.runtime import reexec_with_tuned_malloc
+
+if __name__ == "__main__":  # first: a restart (CPU allocator setting, dinowm_rl/runtime.py) then repeats no import
+    reexec_with_tuned_malloc()
+
+import sys  # noqa: E402
+from pathlib import Path  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from dinowm import check_overrides, main, run  # noqa: E402  (the generic recipe; PushT is its default env)
 
-from dinowm_rl.runtime import reexec_with_tuned_malloc  # noqa: E402
 
 __all__ = ["check_overrides", "main", "run"]
 
 if __name__ == "__main__":
-    reexec_with_tuned_malloc()  # CPU allocator setting, see dinowm_rl/runtime.py
     check_overrides(sys.argv[1:])
     main()

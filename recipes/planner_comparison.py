@@ -16,13 +16,18 @@ Each planner's sizes are set here, at about the search budget of the configured 
 """
 from __future__ import annotations
 
-import dataclasses
-import logging
-import sys
-from pathlib import Path
+from dinowm_rl.runtime import reexec_with_tuned_malloc
 
-import hydra
-from omegaconf import DictConfig, OmegaConf
+if __name__ == "__main__":  # first: a restart (CPU allocator setting, dinowm_rl/runtime.py) then repeats no import
+    reexec_with_tuned_malloc()
+
+import dataclasses  # noqa: E402
+import logging  # noqa: E402
+import sys  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+import hydra  # noqa: E402
+from omegaconf import DictConfig, OmegaConf  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from dinowm import CONF, check_overrides, evaluate  # noqa: E402
@@ -34,7 +39,6 @@ from dinowm_rl.errors import DinoWMError  # noqa: E402
 from dinowm_rl.evaluation.flops import count_flops  # noqa: E402
 from dinowm_rl.evaluation.setup import prepare_evaluation  # noqa: E402
 from dinowm_rl.evaluation.tables import Column, write_tables  # noqa: E402
-from dinowm_rl.runtime import reexec_with_tuned_malloc  # noqa: E402
 
 log = logging.getLogger("planner_comparison")
 
@@ -126,6 +130,5 @@ def main(cfg: DictConfig) -> None:
 
 
 if __name__ == "__main__":
-    reexec_with_tuned_malloc()
     check_overrides(sys.argv[1:])
     main()

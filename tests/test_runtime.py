@@ -1,5 +1,7 @@
 import os
+import subprocess
 import sys
+from pathlib import Path
 
 from dinowm_rl import runtime
 
@@ -27,3 +29,39 @@ def test_reexec_sets_the_allocator_variable_once(monkeypatch):
     monkeypatch.setenv(runtime.OPT_OUT, "1")
     runtime.reexec_with_tuned_malloc()  # opted out: no restart
     assert calls == []
+
+
+ROOT = Path(__file__).resolve().parents[1]
+#: the scripts that restart themselves with the tuned allocator
+RESTARTING = sorted(p for folder in ("recipes", "benchmarks") for p in (ROOT / folder).glob("*.py")
+                    if "reexec_with_tuned_malloc()" in p.read_text())
+
+#: runs a script as __main__ with os.execve replaced: prints whether torch was imported at the restart
+_PROBE = """
+import os, runpy, sys
+class Restarted(Exception):
+    pass
+def execve(exe, argv, env):
+    raise Restarted("torch" in sys.modules)
+os.execve = execve
+path = sys.argv[1]
+sys.argv = [path, "--help"]
+sys.orig_argv = [sys.executable, path, "--help"]
+try:
+    runpy.run_path(path, run_name="__main__")
+except Restarted as restart:
+    print("torch imported before the restart" if restart.args[0] else "restarted first")
+else:
+    print("no restart")
+"""
+
+
+def test_scripts_restart_before_importing_torch():
+    """A restart repeats every import done before it (torch and TorchRL: seconds): each script that
+    restarts does so first."""
+    assert len(RESTARTING) >= 10, RESTARTING  # the recipes and the benchmarks: the check can fail
+    env = {k: v for k, v in os.environ.items() if k not in (*runtime.TUNED_ENV, runtime.OPT_OUT)}
+    for script in RESTARTING:
+        done = subprocess.run([sys.executable, "-c", _PROBE, str(script)], capture_output=True, text=True,
+                              env=env, cwd=ROOT, timeout=300)
+        assert done.stdout.strip() == "restarted first", (script.name, done.stdout, done.stderr[-2000:])
