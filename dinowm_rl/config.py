@@ -29,7 +29,9 @@ STAGES = ("generate", "encode", "train", "evaluate")
 #: the tests' tiny runs (tests/helpers.py) and ``benchmarks/gpu_figures.py --smoke``. They keep an
 #: untrained DINOv2 patch encoder, whose patches the mask, decoder and shared-prefix tests need, and the
 #: paper's losses, one collection process and a constant lr, which PushT's quick files change
-#: (env_preset/pusht_quick.yaml, model_env_preset/dinowm_pusht_quick.yaml).
+#: (env_preset/pusht_quick.yaml, model_env_preset/dinowm_pusht_quick.yaml). The oracle rolls its few
+#: candidates out in this process: spawning roll-out workers (each imports torch) would cost more than
+#: all of the tiny run's planning; the worker pool has its own tests, and one recipe test turns it on.
 TINY_OVERRIDES = (
     "preset=quick", "encoder=dinov2_vits14", "progress=false", "env.render_size=28", "encoder.resolution=28",
     "encoder.weights=random",
@@ -38,7 +40,7 @@ TINY_OVERRIDES = (
     "train.epochs=1", "train.lr_schedule=constant", "train.batch_size=8", "train.max_steps_per_epoch=3",
     "train.val_max_batches=2", "train.checkpoint_every=0", "planner.num_candidates=8", "planner.top_k=2",
     "planner.optim_steps=2", "planner.horizon=2", "eval.n_episodes=2", "eval.budget=10", "eval.parallel=2",
-    "eval.video_episodes=1",
+    "eval.video_episodes=1", "eval.oracle_workers=1",
 )
 
 

@@ -14,10 +14,21 @@ def _recipe():
     return load_recipe("dinowm_pusht")
 
 
-def test_end_to_end_smoke_and_same_seed_same_results(tmp_path):
+def test_end_to_end_smoke_and_same_seed_same_results(tmp_path, monkeypatch):
+    from dinowm_rl.envs import rollouts
+
+    started = []  # the roll-out worker pools started, by their process count
+
+    class CountedPool(rollouts.ProcessPoolExecutor):
+        def __init__(self, workers, *args, **kwargs):
+            started.append(workers)
+            super().__init__(workers, *args, **kwargs)
+
+    monkeypatch.setattr(rollouts, "ProcessPoolExecutor", CountedPool)
     recipe = _recipe()
-    cfg = tiny_config(tmp_path)
+    cfg = tiny_config(tmp_path, "eval.oracle_workers=2")  # the roll-out worker processes, which TINY turns off
     results = recipe.run(cfg)
+    assert started == [2]
     out = Path(cfg.out_dir)
     saved = json.loads((out / "results.json").read_text())
     for key in ("success_rate", "random_success_rate", "do_nothing_success_rate", "oracle_success_rate", "n_episodes",
@@ -29,9 +40,11 @@ def test_end_to_end_smoke_and_same_seed_same_results(tmp_path):
     assert (out / "planning.gif").stat().st_size > 0 and (out / "losses.png").stat().st_size > 0
     assert (out / "checkpoints" / "last.pt").exists()
 
-    # Re-planning from the saved checkpoint with the same seed gives the same episodes and scores.
+    # Re-planning from the saved checkpoint with the same seed gives the same episodes and scores,
+    # and the oracle in this process alone plans as its two worker processes did.
     again = recipe.run(tiny_config(tmp_path, "stages=[evaluate]"))
-    assert again["episodes"] == results["episodes"]
+    assert again["episodes"] == results["episodes"] and again["oracle_episodes"] == results["oracle_episodes"]
+    assert started == [2]  # the first run's oracle used its 2 worker processes, the second none
     # ... also from another out_dir, pointing eval.checkpoint at the saved model
     elsewhere = recipe.run(tiny_config(tmp_path, "stages=[evaluate]", f"out_dir={tmp_path}/other",
                                        f"eval.checkpoint={out}/checkpoints/last.pt", "eval.random_baseline=false",
