@@ -27,7 +27,7 @@ from __future__ import annotations
 from dinowm_rl.runtime import reexec_with_tuned_malloc
 
 if __name__ == "__main__":  # first: a restart (CPU allocator setting, dinowm_rl/runtime.py) then repeats no import
-    reexec_with_tuned_malloc()
+    reexec_with_tuned_malloc()  # DINOWM_DEFAULT_MALLOC=1 to compare without
 
 import argparse  # noqa: E402
 import dataclasses  # noqa: E402
