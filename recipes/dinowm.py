@@ -247,7 +247,8 @@ def evaluate(settings: RunConfig, encoder, device, out: Path, dataset=None, worl
 def encoder_fields(info, payload: dict, trained_epochs: int) -> dict:
     """results.json's encoder keys: the frozen encoder the world model planned on, or, for a model
     that learns its own encoder from pixels (the baselines), null, with ``model_note`` saying so,
-    because ``encoder.*`` (and the preset note's encoder) played no part in that run. ``encoder_note``
+    because ``encoder.*`` (and the preset note's encoder) played no part in that run, and that the
+    preset note's predictor sizes and epochs are DINO-WM's, not this model's. ``encoder_note``
     says in words what the planned-on encoder's weights were: ``preset_note`` describes the preset's own
     encoder, which a command-line ``encoder=`` may have replaced."""
     entry = pipeline.checkpoint_entry(payload)
@@ -256,7 +257,9 @@ def encoder_fields(info, payload: dict, trained_epochs: int) -> dict:
                 "encoder_note": info.weights_note()}
     return {"encoder": None, "encoder_weights": None, "encoder_pretrained": False,
             "model_note": f"model={entry.name} learns its own encoder from pixels, trained from scratch for "
-                          f"{trained_epochs} epochs: the encoder named in preset_note was not used"}
+                          f"{trained_epochs} epochs: preset_note describes the preset's DINO-WM run, whose encoder "
+                          f"was not used here and whose predictor sizes and epochs do not apply (this model's are "
+                          f"sizes.predictor and sizes.trained_epochs)"}
 
 
 def _success_on(episodes: list[dict]) -> float:

@@ -130,6 +130,9 @@ def test_trains_and_plans_through_the_recipe_and_rebuilds_from_its_checkpoint(tm
     # it learns its own encoder: results.json does not claim the preset's frozen encoder
     assert results["encoder"] is None and results["encoder_pretrained"] is False
     assert "model=dreamerv3 learns its own encoder" in results["model_note"]
+    # ... nor the sizes the preset note gives DINO-WM's predictor: it points at this model's own
+    assert "predictor sizes and epochs do not apply" in results["model_note"]
+    assert "sizes.predictor" in results["model_note"] and results["sizes"]["predictor"]["categoricals"] == 4
     # and so does the log: the frozen encoder it builds is named as unused, not as the model's
     assert "model=dreamerv3 learns its own encoder from pixels: the frozen encoder" in caplog.text
     assert not [m for m in caplog.messages if m.startswith("encoder ")]
