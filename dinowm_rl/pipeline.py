@@ -170,9 +170,18 @@ def _check_creatable(folder: Path, key: str) -> None:
 #: config keys a trained model depends on: a checkpoint must agree on all of them
 MODEL_KEYS = ("model", "model_options", "env.name", "env.frameskip", "encoder.name", "encoder.weights",
               "encoder.resolution", "encoder.mean", "encoder.std", "encoder_options")
+#: ... for a model that learns its own encoder from pixels: the frames' size, not the unused ``encoder.*``
+PIXEL_MODEL_KEYS = ("model", "model_options", "env.name", "env.frameskip", "env.render_size")
 #: resuming also continues the same data and batch order
-RESUME_KEYS = MODEL_KEYS + ("env_options", "seed", "data.n_episodes", "data.steps", "data.val_fraction", "env.render_size",
-                            "train.batch_size", "train.max_steps_per_epoch", "decoder.joint", "decoder.loss_into_predictor")
+RESUME_EXTRA_KEYS = ("env_options", "seed", "data.n_episodes", "data.steps", "data.val_fraction", "env.render_size",
+                     "train.batch_size", "train.max_steps_per_epoch", "decoder.joint", "decoder.loss_into_predictor")
+
+
+def checkpoint_keys(cfg: RunConfig, for_resume: bool) -> tuple[str, ...]:
+    """The config keys a checkpoint of ``cfg``'s model must agree on (to plan with it, or to resume it)."""
+    model_keys = MODEL_KEYS if uses_frozen_encoder(cfg) else PIXEL_MODEL_KEYS
+    extra = tuple(k for k in RESUME_EXTRA_KEYS if k not in model_keys) if for_resume else ()
+    return model_keys + extra
 
 
 def _lookup(tree: dict, dotted: str):
@@ -229,7 +238,7 @@ def check_checkpoint_matches(path: Path, cfg: RunConfig, for_resume: bool) -> di
     saved, now = payload["config"], dataclasses.asdict(cfg)
     defaults = _option_defaults(saved)
     differ = []
-    for key in RESUME_KEYS if for_resume else MODEL_KEYS:
+    for key in checkpoint_keys(cfg, for_resume):
         a, b = _flatten(key, _lookup(saved, key)), _flatten(key, _lookup(now, key))
         for k in sorted(set(a) | set(b)):
             mine, theirs = a.get(k, "<absent>"), b.get(k, "<absent>")
@@ -313,6 +322,19 @@ def build_encoder(cfg: RunConfig, device: torch.device | str = "cpu") -> FrozenE
     return _configured_encoder(cfg, weights=str(cfg.encoder.weights)).to(device)
 
 
+def uses_frozen_encoder(cfg: RunConfig) -> bool:
+    """Whether the configured model reads frames through the frozen encoder (``encoder.*``), or
+    learns its own encoder from the pixels (the DreamerV3- and IRIS-style baselines)."""
+    return MODELS.get(cfg.model.name).inputs == "latents"
+
+
+def model_encoder(cfg: RunConfig, device: torch.device | str = "cpu") -> FrozenEncoder | None:
+    """:func:`build_encoder` for a model that reads the frozen encoder's latents; None for one that
+    learns its own encoder from pixels, whose runs then never build the frozen encoder nor read its
+    weights (``encoder.weights`` may name a file this machine lacks)."""
+    return build_encoder(cfg, device) if uses_frozen_encoder(cfg) else None
+
+
 def _configured_encoder(cfg: RunConfig, weights: str) -> FrozenEncoder:
     """``make_encoder`` with the config's encoder name, resolution, normalisation and options."""
     e = cfg.encoder
@@ -321,11 +343,11 @@ def _configured_encoder(cfg: RunConfig, weights: str) -> FrozenEncoder:
                         mean=as_tuple(e.mean), std=as_tuple(e.std), **cfg.encoder_options)
 
 
-def encode(cfg: RunConfig, dataset: TrajectoryDataset, encoder: FrozenEncoder, world: World | None = None):
+def encode(cfg: RunConfig, dataset: TrajectoryDataset, encoder: FrozenEncoder | None, world: World | None = None):
     """Build the on-disk latent cache and return it (checked), or None when ``encoder.cache=false``.
     Under torchrun every rank calls it and encodes its share of the frames."""
     world = world if world is not None else World()
-    if MODELS.get(cfg.model.name).inputs != "latents":
+    if not uses_frozen_encoder(cfg):
         log.info("model=%s trains on pixels: no latent cache to encode", cfg.model.name)
         return None
     if cfg.encoder.cache:
@@ -336,10 +358,10 @@ def encode(cfg: RunConfig, dataset: TrajectoryDataset, encoder: FrozenEncoder, w
     return None
 
 
-def open_latents(cfg: RunConfig, dataset: TrajectoryDataset, encoder: FrozenEncoder):
+def open_latents(cfg: RunConfig, dataset: TrajectoryDataset, encoder: FrozenEncoder | None):
     """The checked latent cache, on-the-fly encoding when ``encoder.cache=false``, or None for a
     pixel-space model (it trains on the dataset's frames)."""
-    if MODELS.get(cfg.model.name).inputs != "latents":
+    if not uses_frozen_encoder(cfg):
         return None
     if not cfg.encoder.cache:
         return standardized(cfg, dataset, EncodedOnTheFly(dataset, encoder))
@@ -398,7 +420,7 @@ def member_checkpoint(checkpoint: str | Path, member: int) -> Path:
 
 
 def train_world_model(cfg: RunConfig, dataset: TrajectoryDataset, latents, splits: Splits,
-                      encoder: FrozenEncoder, device, world: World | None = None, member: int = 0) -> Trainer:
+                      encoder: FrozenEncoder | None, device, world: World | None = None, member: int = 0) -> Trainer:
     """Train (or resume) the configured `MODELS` entry; checkpoints land in ``${out_dir}/checkpoints``.
 
     ``member`` > 0: ensemble member ``member`` (``train.ensemble``), on the same data, split and
@@ -437,7 +459,8 @@ def train_world_model(cfg: RunConfig, dataset: TrajectoryDataset, latents, split
         "config": dataclasses.asdict(cfg),
         "normalizers": {"action": action_norm.to_dict(), "proprio": proprio_norm.to_dict(),
                         **({"latent": latents.normalizer.to_dict()} if isinstance(latents, StandardizedLatents) else {})},
-        "encoder": encoder.info.describe(),  # load_world_model compares its cache_key
+        # load_world_model compares its cache_key; empty for a pixel-space model (no frozen encoder)
+        "encoder": encoder.info.describe() if encoder is not None else {},
         "frameskip": fs,
         "dataset": {"fingerprint": dataset.fingerprint(), **dataset.spec.to_dict()},
         "ensemble_member": member,

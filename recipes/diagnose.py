@@ -67,7 +67,7 @@ def run(cfg: DictConfig) -> dict:
     if not ckpt.is_file():
         raise CheckpointError(f"{ckpt}: no trained world model to diagnose; train it first with "
                               f"`python recipes/dinowm.py` and the same overrides, or set eval.checkpoint=PATH")
-    encoder = pipeline.build_encoder(settings, device)
+    encoder = pipeline.model_encoder(settings, device)  # None: the model learns its own from pixels
     setup = prepare_evaluation(settings, encoder, device)
     name, timings, rows = settings.planner["name"], {}, {}
 
@@ -131,8 +131,8 @@ def run(cfg: DictConfig) -> dict:
         "planner_options": dict(options), "planning_cost": settings.eval.planning_cost,
         "horizon_to_budget": settings.eval.horizon_to_budget, "eval_seed": settings.eval.seed,
         "n_episodes": len(setup.episodes), "budget_env_steps": settings.eval.budget,
-        "checkpoint": str(setup.checkpoint), "encoder_weights": encoder.info.weights_id,
-        "encoder_pretrained": encoder.info.pretrained,
+        "checkpoint": str(setup.checkpoint), "encoder_weights": encoder.info.weights_id if encoder else None,
+        "encoder_pretrained": encoder.info.pretrained if encoder else False,
         "rows": {k: _summary(v) for k, v in rows.items()},
         "model_to_oracle_ratio": model_sr / oracle_sr if oracle_sr > 0 else float("nan"),
         # what a perfect predictor with this encoder and cost reaches, against the oracle

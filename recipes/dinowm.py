@@ -35,7 +35,6 @@ from dinowm_rl.errors import DinoWMError  # noqa: E402
 from dinowm_rl.evaluation import plot_losses, write_episode_video  # noqa: E402
 from dinowm_rl.evaluation.setup import planning_model_env, prepare_evaluation  # noqa: E402
 from dinowm_rl.evaluation.runner import run_oracle_protocol, score_start_states  # noqa: E402
-from dinowm_rl.models.registry import MODELS  # noqa: E402
 from dinowm_rl.runtime import malloc_tuned, resolve_precision  # noqa: E402
 from dinowm_rl.train.distributed import World, init_distributed, shutdown_distributed  # noqa: E402
 
@@ -55,14 +54,14 @@ def run(cfg: DictConfig) -> dict:
     stages, out = set(settings.stages), Path(settings.out_dir)
     timings: dict[str, float] = {}
 
-    # The frozen encoder, built first so that bad weights fail before any generation.
-    encoder = pipeline.build_encoder(settings, device) if stages - {"generate"} else None
+    # The frozen encoder, built first so that bad weights fail before any generation; none at all
+    # for a model that learns its own encoder from pixels (its weights are then never read).
+    encoder = pipeline.model_encoder(settings, device) if stages - {"generate"} else None
     if encoder is not None:
-        if MODELS.get(settings.model.name).inputs == "pixels":
-            log.info("model=%s learns its own encoder from pixels: the frozen encoder %s (weights %s) is not used",
-                     settings.model.name, encoder.info.name, encoder.info.weights_id)
-        else:
-            log.info("encoder %s, weights %s", encoder.info.name, encoder.info.weights_id)
+        log.info("encoder %s, weights %s", encoder.info.name, encoder.info.weights_id)
+    elif stages - {"generate"}:
+        log.info("model=%s learns its own encoder from pixels: the frozen encoder (encoder=%s) is not used, "
+                 "so it is not built and its weights are not read", settings.model.name, settings.encoder.name)
 
     # 1. Offline data: scripted exploration in the real env, stored as a TorchRL memmap storage.
     #    Opened (and checked) once; later stages reuse it.
@@ -182,7 +181,7 @@ def evaluate(settings: RunConfig, encoder, device, out: Path, dataset=None, worl
     summary = lambda r: {k: v for k, v in r.items() if k not in ("episodes", "frames", "imagined")}  # noqa: E731
     start = score_start_states(episodes, probe)  # the "do nothing" row
     data_spec = dataset.spec.to_dict() if dataset is not None else payload.get("dataset", {})
-    info = encoder.info
+    info = encoder.info if encoder is not None else None  # None: the model learns its own encoder from pixels
     trained_epochs = len(payload.get("epoch_log") or [])  # model presets may give a baseline fewer
     headline = {}
     if probe.metric == "chamfer":  # particle and rope envs: the paper reports the mean chamfer distance
@@ -230,7 +229,9 @@ def evaluate(settings: RunConfig, encoder, device, out: Path, dataset=None, worl
         "seed": settings.seed,
         "preset": settings.preset.name,
         "preset_note": settings.preset.note,
-        "sizes": {"resolution": info.resolution, "patches": info.num_patches,
+        # the frozen encoder's input size and patches; a pixel-space model: the frames it reads, no patches
+        "sizes": {"resolution": info.resolution if info else settings.env.render_size,
+                  "patches": info.num_patches if info else None,
                   "predictor": payload["world_model_config"], "planner": dict(settings.planner),
                   "precision": resolve_precision(ev.precision, device),
                   # the data actually used (read from the dataset or checkpoint, not the config)

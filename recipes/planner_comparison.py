@@ -68,7 +68,7 @@ def run(cfg: DictConfig) -> list[dict]:
         train_cfg = cfg.copy()
         OmegaConf.update(train_cfg, "stages", ["generate", "encode", "train"])
         run_recipe(train_cfg)
-    encoder = pipeline.build_encoder(settings, device)
+    encoder = pipeline.model_encoder(settings, device)  # None: the model learns its own from pixels
     dataset = pipeline.open_dataset(settings) if settings.env.goal_source == "replay" else None
     ev, fs = settings.eval, settings.env.frameskip
     batches = -(-ev.n_episodes // ev.parallel)  # planner calls plan `parallel` episodes at once

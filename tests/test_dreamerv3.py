@@ -8,7 +8,7 @@ from tensordict import TensorDict
 from torchrl.envs.utils import check_env_specs
 from torchrl.modules import CEMPlanner
 
-from dinowm_rl.errors import ConfigError
+from dinowm_rl.errors import CheckpointError, ConfigError
 from dinowm_rl.models.dreamerv3 import DreamerV3Env, DreamerV3WorldModel
 from helpers import DINOWM_ONLY, adam_steps, load_recipe, tiny_config
 
@@ -122,7 +122,10 @@ def test_trains_and_plans_through_the_recipe_and_rebuilds_from_its_checkpoint(tm
     recipe = load_recipe("dinowm")
     overrides = ["env=point", "model=dreamerv3", "model.depth=4", "model.stages=2", "model.rnn_hidden_dim=16",
                  "model.hidden_dim=16", "model.categoricals=4", "model.classes=4", "eval.video_episodes=0"]
-    results = recipe.run(tiny_config(tmp_path, *overrides, drop=DINOWM_ONLY))
+    # the frozen encoder's weights are a file this machine lacks: a model that learns its own
+    # encoder never builds the frozen one, so it never reads them (as at preset=paper offline)
+    missing = f"encoder.weights={tmp_path / 'no_such_dinov2.pth'}"
+    results = recipe.run(tiny_config(tmp_path, *overrides, missing, drop=DINOWM_ONLY))
     payload = torch.load(tmp_path / "run" / "checkpoints" / "last.pt", weights_only=True)
     assert payload["model_name"] == "dreamerv3" and payload["world_model_config"]["categoricals"] == 4
     assert "val_kl_loss" in payload["epoch_log"][-1]
@@ -133,8 +136,15 @@ def test_trains_and_plans_through_the_recipe_and_rebuilds_from_its_checkpoint(tm
     # ... nor the sizes the preset note gives DINO-WM's predictor: it points at this model's own
     assert "predictor sizes and epochs do not apply" in results["model_note"]
     assert "sizes.predictor" in results["model_note"] and results["sizes"]["predictor"]["categoricals"] == 4
-    # and so does the log: the frozen encoder it builds is named as unused, not as the model's
-    assert "model=dreamerv3 learns its own encoder from pixels: the frozen encoder" in caplog.text
+    # ... nor the frozen encoder's sizes: the frames it reads, without patches
+    assert results["sizes"]["resolution"] == 28 and results["sizes"]["patches"] is None
+    # and so does the log: the frozen encoder is named as unused and not built, not as the model's
+    assert "model=dreamerv3 learns its own encoder from pixels: the frozen encoder (encoder=dinov2_vits14) is " \
+           "not used, so it is not built" in caplog.text
     assert not [m for m in caplog.messages if m.startswith("encoder ")]
-    again = recipe.run(tiny_config(tmp_path, *overrides, "stages=[evaluate]", drop=DINOWM_ONLY))
+    # planning with the checkpoint does not depend on encoder.*: another encoder plans the same episodes
+    again = recipe.run(tiny_config(tmp_path, *overrides, "stages=[evaluate]", "encoder=resnet18", drop=DINOWM_ONLY))
     assert again["episodes"] == results["episodes"]
+    # ... but on the frames' size, which the checkpoint is refused for, by name
+    with pytest.raises(CheckpointError, match="env.render_size: checkpoint 28, config 32"):
+        recipe.run(tiny_config(tmp_path, *overrides, "stages=[evaluate]", "env.render_size=32", drop=DINOWM_ONLY))
