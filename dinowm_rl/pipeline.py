@@ -67,8 +67,12 @@ def preflight(cfg: RunConfig) -> None:
     check_encoder_values(cfg)
     model_entry = MODELS.get(cfg.model.name)
     options = model_options(cfg)
-    if model_entry.inputs == "pixels":  # e.g. dreamerv3's conv stages must halve the frame evenly
-        model_entry.check_frames(options, cfg.env.render_size)
+    if model_entry.inputs == "pixels":
+        if cfg.decoder.name != "none":  # before training, not after it (train_frame_decoder would refuse)
+            raise ConfigError(f"config key 'decoder'={cfg.decoder.name} decodes frozen-encoder latents; "
+                              f"model={cfg.model.name} learns its own encoder from pixels and has none. "
+                              f"Drop the decoder (decoder=none).")
+        model_entry.check_frames(options, cfg.env.render_size)  # e.g. dreamerv3's conv stages halve the frame evenly
     entry = PLANNERS.get(cfg.planner["name"])
     planner_config(cfg.planner["name"], planner_options(cfg))
     if cfg.eval.mode == "open_loop" and not entry.returns_plan:

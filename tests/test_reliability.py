@@ -30,7 +30,7 @@ from dinowm_rl.data import dataset as dataset_module
 from dinowm_rl.data.atomic import BLOCK, OWNER_MARKER, SAMPLED_BLOCKS, folder_lock
 from dinowm_rl.errors import (CheckpointError, ConfigError, DataError, DinoWMError, StaleLatentsError,
                               UnknownNameError)
-from helpers import TINY, load_recipe, tiny_config, tiny_settings
+from helpers import DINOWM_ONLY, TINY, load_recipe, tiny_config, tiny_settings
 
 RECIPE = Path(__file__).resolve().parents[1] / "recipes" / "dinowm_pusht.py"
 
@@ -587,3 +587,11 @@ def test_a_marker_another_rank_is_writing_is_not_a_foreign_file(tmp_path):
     with pytest.raises(DataError, match="notes.txt"):
         check_replaceable(tmp_path, "run", "out_dir")
 
+
+@pytest.mark.parametrize("model", ["dreamerv3", "iris", "tdmpc2"])
+def test_a_frame_decoder_for_a_model_without_frame_latents_is_refused_before_any_data(tmp_path, model):
+    # the decoder decodes frozen-encoder latents; these models learn their own encoder from pixels
+    with pytest.raises(ConfigError, match=f"'decoder'=transposed_conv .* model={model} learns its own encoder"):
+        load_recipe("dinowm").run(tiny_config(tmp_path, "env=point", f"model={model}", "decoder=transposed_conv",
+                                              drop=DINOWM_ONLY))
+    assert not (tmp_path / "data").exists()
