@@ -20,6 +20,7 @@ if __name__ == "__main__":  # first: a restart (CPU allocator setting, dinowm_rl
 
 import dataclasses  # noqa: E402
 import logging  # noqa: E402
+import re  # noqa: E402
 import sys  # noqa: E402
 import time  # noqa: E402
 from functools import partial  # noqa: E402
@@ -348,8 +349,20 @@ def check_overrides(argv: list[str]) -> None:
     except (HydraException, OmegaConfBaseException) as err:
         text = str(err) + (f": {err.__cause__}" if err.__cause__ is not None else "")
         lines = [line.strip() for line in text.split("Config search path")[0].splitlines() if line.strip()]
-        print(f"[dinowm][ERROR] - config error: {' '.join(lines)}", file=sys.stderr)
+        print(f"[dinowm][ERROR] - config error: {quick_encoder_hint(text) or ' '.join(lines)}", file=sys.stderr)
         sys.exit(2)
+
+
+def quick_encoder_hint(hydra_error: str) -> str | None:
+    """For Hydra's "Could not find 'encoder/quick/<env>'": which file a new env lacks, and its two
+    lines (preset=quick picks its encoder per env); None for any other error."""
+    found = re.search(r"Could not find 'encoder/quick/([^']+)'", hydra_error)
+    if found is None:
+        return None
+    env, path = found.group(1), Path(CONF) / "encoder" / "quick" / f"{found.group(1)}.yaml"
+    return (f"preset=quick picks its encoder per env, from encoder/quick/<env>.yaml, and env={env} has none. "
+            f"Create {path} with the lines 'defaults:', '  - /encoder/resnet18@_here_', '  - _self_' (the "
+            f"untrained ResNet-18 of the other envs), or pass encoder=NAME.")
 
 
 @hydra.main(config_path=CONF, config_name="config", version_base="1.3")

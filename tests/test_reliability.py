@@ -401,6 +401,27 @@ def test_unknown_group_option_on_the_command_line_is_one_line_exit_2(tmp_path):
     assert_user_error(done, "planner.precision")
 
 
+def test_a_new_env_without_a_quick_encoder_file_is_told_which_file_to_add(tmp_path, monkeypatch, capsys):
+    # a user registers env `mine` (its conf/env file) but adds no encoder/quick/mine.yaml
+    recipe = load_recipe("dinowm")
+    conf = tmp_path / "conf"
+    shutil.copytree(recipe.CONF, conf)
+    shutil.copy(conf / "env" / "point.yaml", conf / "env" / "mine.yaml")
+    monkeypatch.setattr(recipe, "CONF", str(conf))
+    with pytest.raises(SystemExit) as done:
+        recipe.check_overrides(["env=mine"])
+    error = capsys.readouterr().err.strip()
+    assert done.value.code == 2 and "\n" not in error
+    wanted = conf / "encoder" / "quick" / "mine.yaml"
+    assert f"env=mine has none. Create {wanted}" in error and "or pass encoder=NAME" in error
+    recipe.check_overrides(["env=mine", "encoder=resnet18"])  # the other way out: it composes
+    # following the message's instructions word for word makes it compose
+    lines = error.split("with the lines ")[1].split(" (the untrained")[0]
+    wanted.write_text("\n".join(line.strip("'") for line in lines.split(", ")) + "\n")
+    recipe.check_overrides(["env=mine"])
+    assert recipe.quick_encoder_hint("In 'config': Could not find 'planner/nope'") is None
+
+
 # -- 11. unknown registry names -----------------------------------------------------------------
 @pytest.mark.parametrize("override", ["env.name=nope", "encoder.name=nope", "planner.name=nope"])
 def test_unknown_names_are_config_errors(tmp_path, recipe, override):
