@@ -354,7 +354,7 @@ def check_overrides(argv: list[str]) -> None:
 
 
 def quick_encoder_hint(hydra_error: str) -> str | None:
-    """For Hydra's "Could not find 'encoder/quick/<env>'": which file a new env lacks, and its two
+    """For Hydra's "Could not find 'encoder/quick/<env>'": which file a new env lacks, and its
     lines (preset=quick picks its encoder per env); None for any other error."""
     found = re.search(r"Could not find 'encoder/quick/([^']+)'", hydra_error)
     if found is None:
