@@ -61,3 +61,16 @@ def test_a_cell_never_claims_a_folder_it_did_not_write(tmp_path):
     with pytest.raises(DataError, match="did not write"):
         run_cell(recipe, compose, [], out)
     assert recipe.calls == [] and sorted(p.name for p in out.iterdir()) == ["notes.txt"]
+
+
+def test_the_encoder_group_retrains_a_cell_only_for_a_model_that_reads_it(tmp_path):
+    # dreamerv3 learns its own encoder from pixels: encoder.* plays no part in its results
+    pixels, latents = tmp_path / "dreamerv3", tmp_path / "dinowm"
+    for out, model in ((pixels, "dreamerv3"), (latents, "dinowm")):
+        recipe = FakeRecipe(out)
+        run_cell(recipe, compose, [f"model.name={model}", "encoder.name=resnet18"], out)
+        run_cell(recipe, compose, [f"model.name={model}", "encoder.name=dinov2_vits14"], out)
+        expected = ([(["train", "evaluate"], False)] if model == "dreamerv3"  # read back as it was
+                    else [(["train", "evaluate"], False)] * 2)  # another encoder: retrained
+        assert recipe.calls == expected, model
+    assert (latents / "checkpoints.stale").exists() and not (pixels / "checkpoints.stale").exists()

@@ -16,8 +16,9 @@ added to the table), running it again must not redo finished cells:
   by a table run before cells were recorded, is re-planned.)
 
 The config compared is the whole composed config with every value resolved, less the keys that
-do not change a result: ``stages`` (which work a run had left), ``progress`` and the worker
-counts whose plans are the same (``eval.oracle_workers``, ``data.workers``).
+do not change a result: ``stages`` (which work a run had left), ``progress``, the worker
+counts whose plans are the same (``eval.oracle_workers``, ``data.workers``) and, for a model that
+learns its own encoder from pixels (``dreamerv3``, ``tdmpc2``, ``iris``), the ``encoder`` group.
 
 Examples:
     >>> import tempfile
@@ -52,6 +53,7 @@ from typing import Callable
 from omegaconf import OmegaConf
 
 from dinowm_rl.data.atomic import check_replaceable, mark_owned, write_json_atomic
+from dinowm_rl.models.registry import MODELS
 from dinowm_rl.pipeline import HYDRA_FILES, RUN_KIND
 from dinowm_rl.train.checkpoint import LAST
 
@@ -65,7 +67,9 @@ TRAINING_KEYS = ("seed", "env", "data", "encoder", "model", "decoder", "train")
 
 
 def result_config(cfg) -> dict:
-    """The composed config as plain data, resolved, without :data:`RESULT_NEUTRAL_KEYS`."""
+    """The composed config as plain data, resolved, without :data:`RESULT_NEUTRAL_KEYS`, and
+    without the ``encoder`` group for a model that learns its own encoder from pixels (such a run
+    never builds the frozen encoder: ``pipeline.uses_frozen_encoder``)."""
     plain = OmegaConf.to_container(cfg, resolve=True)
     for path in RESULT_NEUTRAL_KEYS:
         node = plain
@@ -73,6 +77,9 @@ def result_config(cfg) -> dict:
             node = node.get(key, {}) if isinstance(node, dict) else {}
         if isinstance(node, dict):
             node.pop(path[-1], None)
+    model = plain.get("model")
+    if isinstance(model, dict) and "name" in model and MODELS.get(model["name"]).inputs != "latents":
+        plain.pop("encoder", None)
     return plain
 
 
