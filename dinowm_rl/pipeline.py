@@ -183,7 +183,7 @@ RESUME_EXTRA_KEYS = ("env_options", "seed", "data.n_episodes", "data.steps", "da
 
 def checkpoint_keys(cfg: RunConfig, for_resume: bool) -> tuple[str, ...]:
     """The config keys a checkpoint of ``cfg``'s model must agree on (to plan with it, or to resume it)."""
-    model_keys = MODEL_KEYS if uses_frozen_encoder(cfg) else PIXEL_MODEL_KEYS
+    model_keys = MODEL_KEYS if uses_frozen_encoder(cfg.model.name) else PIXEL_MODEL_KEYS
     extra = tuple(k for k in RESUME_EXTRA_KEYS if k not in model_keys) if for_resume else ()
     return model_keys + extra
 
@@ -326,17 +326,22 @@ def build_encoder(cfg: RunConfig, device: torch.device | str = "cpu") -> FrozenE
     return _configured_encoder(cfg, weights=str(cfg.encoder.weights)).to(device)
 
 
-def uses_frozen_encoder(cfg: RunConfig) -> bool:
-    """Whether the configured model reads frames through the frozen encoder (``encoder.*``), or
-    learns its own encoder from the pixels (the DreamerV3- and IRIS-style baselines)."""
-    return MODELS.get(cfg.model.name).inputs == "latents"
+def uses_frozen_encoder(model: str) -> bool:
+    """Whether `MODELS` entry ``model`` reads frames through the frozen encoder (``encoder.*``), or
+    learns its own encoder from the pixels (the DreamerV3-, TD-MPC2- and IRIS-style baselines).
+
+    Examples:
+        >>> uses_frozen_encoder("dinowm"), uses_frozen_encoder("dreamerv3")
+        (True, False)
+    """
+    return MODELS.get(model).inputs == "latents"
 
 
 def model_encoder(cfg: RunConfig, device: torch.device | str = "cpu") -> FrozenEncoder | None:
     """:func:`build_encoder` for a model that reads the frozen encoder's latents; None for one that
     learns its own encoder from pixels, whose runs then never build the frozen encoder nor read its
     weights (``encoder.weights`` may name a file this machine lacks)."""
-    return build_encoder(cfg, device) if uses_frozen_encoder(cfg) else None
+    return build_encoder(cfg, device) if uses_frozen_encoder(cfg.model.name) else None
 
 
 def _configured_encoder(cfg: RunConfig, weights: str) -> FrozenEncoder:
@@ -351,7 +356,7 @@ def encode(cfg: RunConfig, dataset: TrajectoryDataset, encoder: FrozenEncoder | 
     """Build the on-disk latent cache and return it (checked), or None when ``encoder.cache=false``.
     Under torchrun every rank calls it and encodes its share of the frames."""
     world = world if world is not None else World()
-    if not uses_frozen_encoder(cfg):
+    if not uses_frozen_encoder(cfg.model.name):
         log.info("model=%s trains on pixels: no latent cache to encode", cfg.model.name)
         return None
     if cfg.encoder.cache:
@@ -365,7 +370,7 @@ def encode(cfg: RunConfig, dataset: TrajectoryDataset, encoder: FrozenEncoder | 
 def open_latents(cfg: RunConfig, dataset: TrajectoryDataset, encoder: FrozenEncoder | None):
     """The checked latent cache, on-the-fly encoding when ``encoder.cache=false``, or None for a
     pixel-space model (it trains on the dataset's frames)."""
-    if not uses_frozen_encoder(cfg):
+    if not uses_frozen_encoder(cfg.model.name):
         return None
     if not cfg.encoder.cache:
         return standardized(cfg, dataset, EncodedOnTheFly(dataset, encoder))

@@ -57,10 +57,11 @@ def run(cfg: DictConfig) -> dict:
 
     # The frozen encoder, built first so that bad weights fail before any generation; none at all
     # for a model that learns its own encoder from pixels (its weights are then never read).
-    encoder = pipeline.model_encoder(settings, device) if stages - {"generate"} else None
+    reads_frames = bool(stages - {"generate"})
+    encoder = pipeline.model_encoder(settings, device) if reads_frames else None
     if encoder is not None:
         log.info("encoder %s, weights %s", encoder.info.name, encoder.info.weights_id)
-    elif stages - {"generate"}:
+    elif reads_frames:
         log.info("model=%s learns its own encoder from pixels: the frozen encoder (encoder=%s) is not used, "
                  "so it is not built and its weights are not read", settings.model.name, settings.encoder.name)
 
@@ -359,7 +360,8 @@ def quick_encoder_hint(hydra_error: str) -> str | None:
     found = re.search(r"Could not find 'encoder/quick/([^']+)'", hydra_error)
     if found is None:
         return None
-    env, path = found.group(1), Path(CONF) / "encoder" / "quick" / f"{found.group(1)}.yaml"
+    env = found.group(1)
+    path = Path(CONF) / "encoder" / "quick" / f"{env}.yaml"
     return (f"preset=quick picks its encoder per env, from encoder/quick/<env>.yaml, and env={env} has none. "
             f"Create {path} with the lines 'defaults:', '  - /encoder/resnet18@_here_', '  - _self_' (the "
             f"untrained ResNet-18 of the other envs), or pass encoder=NAME.")

@@ -53,8 +53,7 @@ from typing import Callable
 from omegaconf import OmegaConf
 
 from dinowm_rl.data.atomic import check_replaceable, mark_owned, write_json_atomic
-from dinowm_rl.models.registry import MODELS
-from dinowm_rl.pipeline import HYDRA_FILES, RUN_KIND
+from dinowm_rl.pipeline import HYDRA_FILES, RUN_KIND, uses_frozen_encoder
 from dinowm_rl.train.checkpoint import LAST
 
 log = logging.getLogger(__name__)
@@ -69,7 +68,7 @@ TRAINING_KEYS = ("seed", "env", "data", "encoder", "model", "decoder", "train")
 def result_config(cfg) -> dict:
     """The composed config as plain data, resolved, without :data:`RESULT_NEUTRAL_KEYS`, and
     without the ``encoder`` group for a model that learns its own encoder from pixels (such a run
-    never builds the frozen encoder: ``pipeline.uses_frozen_encoder``)."""
+    never builds the frozen encoder: :func:`~dinowm_rl.pipeline.uses_frozen_encoder`)."""
     plain = OmegaConf.to_container(cfg, resolve=True)
     for path in RESULT_NEUTRAL_KEYS:
         node = plain
@@ -78,7 +77,7 @@ def result_config(cfg) -> dict:
         if isinstance(node, dict):
             node.pop(path[-1], None)
     model = plain.get("model")
-    if isinstance(model, dict) and "name" in model and MODELS.get(model["name"]).inputs != "latents":
+    if isinstance(model, dict) and "name" in model and not uses_frozen_encoder(model["name"]):
         plain.pop("encoder", None)
     return plain
 
