@@ -294,3 +294,41 @@ def test_rollout_workers_that_cannot_build_the_env_fall_back_to_this_process(cap
         assert "rolling out in this process" in caplog.text and pool.workers == 1
         np.testing.assert_array_equal(pool.states(starts, tokens), expected)  # later batches stay here
 
+
+@pytest.mark.parametrize("worker", ["rollout", "dataset"])
+def test_worker_processes_free_their_pymunk_space_at_exit_before_module_teardown(worker, monkeypatch):
+    """A pymunk space sits in a reference cycle with its bodies, so dropping the env does not free it;
+    left to the interpreter's last collection (after module globals are cleared), its finalizer printed
+    "Exception ignored from callback for ffi.gc ... 'new_handle'" at the end of runs. Each worker
+    initializer registers an exit hook that drops its env and collects: no space is left after it."""
+    import atexit
+    import gc
+    from functools import partial
+
+    import pymunk
+
+    from dinowm_rl.data import dataset
+    from dinowm_rl.envs import rollouts
+
+    make_env("pusht", render_size=16)  # first imports first: they may register exit hooks of their own
+    hooks = []
+    monkeypatch.setattr(atexit, "register", hooks.append)  # capture, so this process's exit is untouched
+    gc.collect()
+    before = sum(isinstance(o, pymunk.Space) for o in gc.get_objects())
+    if worker == "rollout":
+        monkeypatch.setattr(rollouts, "_WORKER_ENV", None)
+        rollouts._start_worker(partial(make_env, "pusht", render_size=16))
+        rollouts._worker_roll_out(np.array([[256, 238, 256, 256, 0, 0, 0.0]]), np.zeros((1, 1, 5, 2)))
+    else:
+        monkeypatch.setattr(dataset, "_WORKER_COLLECTOR", None)
+        dataset._init_worker(dataset.DatasetSpec(env="pusht", n_episodes=1, steps=2, seed=0, render_size=16))
+        dataset._collect_in_worker(0)
+    assert sum(isinstance(o, pymunk.Space) for o in gc.get_objects()) > before  # the worker's env holds one
+    assert len(hooks) == 1, "the worker initializer registers one exit hook"
+    gc.disable()  # only the hook's own collection may free the space
+    try:
+        hooks[0]()
+        assert sum(isinstance(o, pymunk.Space) for o in gc.get_objects()) == before
+    finally:
+        gc.enable()
+

@@ -27,6 +27,7 @@ from dinowm_rl.data.atomic import (COMPLETE_MARKER, OWNER_MARKER, check_replacea
                                    write_json_atomic)
 from dinowm_rl.data.collection import collect_episode
 from dinowm_rl.envs import make_env
+from dinowm_rl.envs.rollouts import release_at_exit
 from dinowm_rl.errors import DataError
 
 log = logging.getLogger(__name__)
@@ -105,6 +106,12 @@ def _init_worker(spec: DatasetSpec) -> None:
     global _WORKER_COLLECTOR
     torch.set_num_threads(1)  # one process per core: no oversubscription
     _WORKER_COLLECTOR = _EpisodeCollector(spec)
+    release_at_exit(_release_worker)
+
+
+def _release_worker() -> None:
+    global _WORKER_COLLECTOR
+    _WORKER_COLLECTOR = None
 
 
 def _collect_in_worker(ep: int) -> tuple[TensorDict, bool]:

@@ -11,6 +11,8 @@ states are the same, bit for bit, as with one process.
 """
 from __future__ import annotations
 
+import atexit
+import gc
 import logging
 import multiprocessing
 import pickle
@@ -39,12 +41,39 @@ def roll_out(env: GoalEnv, starts: np.ndarray, tokens: np.ndarray) -> np.ndarray
     return states
 
 
+def release_at_exit(release: Callable[[], None]) -> None:
+    """When this process exits, call ``release`` (which drops what a worker process holds, such as
+    its env) and collect garbage, before the interpreter tears its modules down.
+
+    A pymunk space and its bodies reference each other, so only the garbage collector frees them.
+    Left to the interpreter's last collection, which runs after module globals are cleared, the
+    space's finalizer finds pymunk's own globals gone and prints ``Exception ignored from callback
+    for ffi.gc ... 'NoneType' object has no attribute 'new_handle'``: harmless, but a traceback in
+    every run's log, at random. Worker initializers call this once.
+
+    Examples:
+        >>> holder = {"env": object()}
+        >>> release_at_exit(lambda: holder.clear())  # at exit: holder emptied, then gc.collect()
+    """
+    def run() -> None:
+        release()
+        gc.collect()
+
+    atexit.register(run)
+
+
 _WORKER_ENV: GoalEnv | None = None  # a worker process's own env copy
 
 
 def _start_worker(make_env: Callable[[], GoalEnv]) -> None:
     global _WORKER_ENV
     _WORKER_ENV = make_env()
+    release_at_exit(_release_worker)
+
+
+def _release_worker() -> None:
+    global _WORKER_ENV
+    _WORKER_ENV = None
 
 
 def _worker_roll_out(starts: np.ndarray, tokens: np.ndarray) -> np.ndarray:
