@@ -49,7 +49,8 @@ def release_at_exit(release: Callable[[], None]) -> None:
     Left to the interpreter's last collection, which runs after module globals are cleared, the
     space's finalizer finds pymunk's own globals gone and prints ``Exception ignored from callback
     for ffi.gc ... 'NoneType' object has no attribute 'new_handle'``: harmless, but a traceback in
-    every run's log, at random. Worker initializers call this once.
+    the log of some runs and not others (four in one main-job run: one per collecting and per
+    roll-out worker). Worker initializers call this once.
 
     Examples:
         >>> holder = {"env": object()}
