@@ -7,11 +7,16 @@ that cost as much as the matmuls (quick-size predictor, CEM 64 x 4 over 10 episo
 8.1 s per plan, system time 79 s -> 5 s; paper-size anchor in fp32: 33.7 s -> 23.3 s). ``mallopt`` cannot raise the threshold past 32 MiB, the
 ``MALLOC_MMAP_THRESHOLD_`` environment variable can, and glibc reads it only at start-up:
 entry points therefore re-execute themselves once with it set.
+
+Also here: :func:`release_at_exit`, the exit hook of worker processes.
 """
 from __future__ import annotations
 
+import atexit
+import gc
 import os
 import sys
+from typing import Callable
 
 TUNED_ENV = {"MALLOC_MMAP_THRESHOLD_": str(4 << 30)}  # keep blocks < 4 GiB in the heap
 OPT_OUT = "DINOWM_DEFAULT_MALLOC"  # set to 1 to keep glibc's defaults
@@ -57,3 +62,25 @@ def resolve_precision(precision: str, device) -> str:
     if precision != "auto":
         return precision
     return "bf16" if native_bf16(device) else "fp32"
+
+
+def release_at_exit(release: Callable[[], None]) -> None:
+    """When this process exits, call ``release`` (which drops what a worker process holds, such as
+    its env) and collect garbage, before the interpreter tears its modules down.
+
+    A pymunk space and its bodies reference each other, so only the garbage collector frees them.
+    Left to the interpreter's last collection, which runs after module globals are cleared, the
+    space's finalizer finds pymunk's own globals gone and prints ``Exception ignored from callback
+    for ffi.gc ... 'NoneType' object has no attribute 'new_handle'``: harmless, but a traceback in
+    the log of some runs and not others (four in one main-job run: one per collecting and per
+    roll-out worker). Worker initializers call this once.
+
+    Examples:
+        >>> holder = {"env": object()}
+        >>> release_at_exit(lambda: holder.clear())  # at exit: holder emptied, then gc.collect()
+    """
+    def run() -> None:
+        release()
+        gc.collect()
+
+    atexit.register(run)

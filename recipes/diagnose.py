@@ -131,8 +131,8 @@ def run(cfg: DictConfig) -> dict:
         "planner_options": dict(options), "planning_cost": settings.eval.planning_cost,
         "horizon_to_budget": settings.eval.horizon_to_budget, "eval_seed": settings.eval.seed,
         "n_episodes": len(setup.episodes), "budget_env_steps": settings.eval.budget,
-        "checkpoint": str(setup.checkpoint), "encoder_weights": encoder.info.weights_id if encoder else None,
-        "encoder_pretrained": encoder.info.pretrained if encoder else False,
+        "checkpoint": str(setup.checkpoint), "encoder_weights": encoder.info.weights_id if encoder is not None else None,
+        "encoder_pretrained": encoder.info.pretrained if encoder is not None else False,
         "rows": {k: _summary(v) for k, v in rows.items()},
         "model_to_oracle_ratio": model_sr / oracle_sr if oracle_sr > 0 else float("nan"),
         # what a perfect predictor with this encoder and cost reaches, against the oracle

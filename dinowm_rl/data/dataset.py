@@ -27,8 +27,8 @@ from dinowm_rl.data.atomic import (COMPLETE_MARKER, OWNER_MARKER, check_replacea
                                    write_json_atomic)
 from dinowm_rl.data.collection import collect_episode
 from dinowm_rl.envs import make_env
-from dinowm_rl.envs.rollouts import release_at_exit
 from dinowm_rl.errors import DataError
+from dinowm_rl.runtime import release_at_exit
 
 log = logging.getLogger(__name__)
 DATASET_KIND = "dataset"

@@ -11,8 +11,6 @@ states are the same, bit for bit, as with one process.
 """
 from __future__ import annotations
 
-import atexit
-import gc
 import logging
 import multiprocessing
 import pickle
@@ -23,6 +21,7 @@ from typing import Callable
 import numpy as np
 
 from dinowm_rl.envs.base import GoalEnv
+from dinowm_rl.runtime import release_at_exit
 
 log = logging.getLogger(__name__)
 
@@ -39,28 +38,6 @@ def roll_out(env: GoalEnv, starts: np.ndarray, tokens: np.ndarray) -> np.ndarray
                 env._apply_action(np.clip(a, -bound, bound))
             states[i, t] = env.get_state()
     return states
-
-
-def release_at_exit(release: Callable[[], None]) -> None:
-    """When this process exits, call ``release`` (which drops what a worker process holds, such as
-    its env) and collect garbage, before the interpreter tears its modules down.
-
-    A pymunk space and its bodies reference each other, so only the garbage collector frees them.
-    Left to the interpreter's last collection, which runs after module globals are cleared, the
-    space's finalizer finds pymunk's own globals gone and prints ``Exception ignored from callback
-    for ffi.gc ... 'NoneType' object has no attribute 'new_handle'``: harmless, but a traceback in
-    the log of some runs and not others (four in one main-job run: one per collecting and per
-    roll-out worker). Worker initializers call this once.
-
-    Examples:
-        >>> holder = {"env": object()}
-        >>> release_at_exit(lambda: holder.clear())  # at exit: holder emptied, then gc.collect()
-    """
-    def run() -> None:
-        release()
-        gc.collect()
-
-    atexit.register(run)
 
 
 _WORKER_ENV: GoalEnv | None = None  # a worker process's own env copy
