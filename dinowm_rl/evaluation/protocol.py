@@ -22,6 +22,7 @@ and presets are tuned on episodes of another ``eval.seed`` than the one they rep
 """
 from __future__ import annotations
 
+import hashlib
 from dataclasses import dataclass
 
 import numpy as np
@@ -42,6 +43,26 @@ class EvalEpisode:
     goal_state: np.ndarray  # (state_dim,)
     goal_pixels: np.ndarray  # (S, S, 3) uint8
     goal_proprio: np.ndarray  # (proprio_dim,)
+
+    @property
+    def key(self) -> str:
+        """What the episode is, whatever its index: a hash of its start and goal states (rounded to
+        1e-5, so float noise between machines does not split one episode in two). Results files give
+        it per row as ``episode_key``, so two runs are paired only over episodes they truly share: the
+        same ``eval.seed`` on another dataset draws other states under the same indices.
+
+        Examples:
+            >>> ep = EvalEpisode(0, -1, -1, np.zeros(2), np.ones(2), np.zeros((1, 1, 3), np.uint8), np.zeros(0))
+            >>> ep.key == EvalEpisode(7, 3, 9, np.zeros(2), np.ones(2) + 1e-9, ep.goal_pixels, ep.goal_proprio).key
+            True
+            >>> ep.key == EvalEpisode(0, -1, -1, np.ones(2), np.zeros(2), ep.goal_pixels, ep.goal_proprio).key
+            False
+        """
+        digest = hashlib.sha1()
+        for state in (self.start_state, self.goal_state):
+            rounded = np.round(np.asarray(state, np.float64), 5) + 0.0  # + 0.0: -0.0 and 0.0 hash alike
+            digest.update(np.int64(rounded.size).tobytes() + rounded.tobytes())
+        return digest.hexdigest()[:16]
 
 
 def reset_to(env, state: np.ndarray) -> TensorDict:

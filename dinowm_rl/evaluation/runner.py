@@ -44,7 +44,8 @@ def run_protocol(mpc: MPCController, make_envs, scorer, episodes: list[EvalEpiso
                           actions_per_plan=actions_per_plan, imagine=imagine)
         for i, (ep, final) in enumerate(zip(chunk, rollout.final_states)):
             verdict = scorer.score(ep.goal_state, final)
-            row = {"episode": ep.index, "source_episode": ep.source_episode, "start_row": ep.start_row,
+            row = {"episode": ep.index, "episode_key": ep.key, "source_episode": ep.source_episode,
+                   "start_row": ep.start_row,
                    **{k: (bool(v) if k == "success" else float(v)) for k, v in verdict.items()}}
             if rollout.final_latent_distance:
                 row["final_latent_distance"] = rollout.final_latent_distance[i]
@@ -107,7 +108,7 @@ def run_oracle_protocol(make_env, scorer, episodes: list[EvalEpisode], budget_to
             final = run_oracle_episode(make_env, ep.start_state, ep.goal_state, budget_tokens, frameskip, config,
                                        rollout_pool=rollout_pool)
             verdict = scorer.score(ep.goal_state, final)
-            scores.append({"episode": ep.index,
+            scores.append({"episode": ep.index, "episode_key": ep.key,
                            **{k: (bool(v) if k == "success" else float(v)) for k, v in verdict.items()}})
     (scores,) = _gathered(world, scores)
     return {**summarize(scores), "episodes": scores, "seconds": time.time() - t0,
