@@ -12,7 +12,8 @@ from dinowm_rl.envs.base import goal_verdict, to_numpy
 from dinowm_rl.envs.point import PointEnv
 from dinowm_rl.errors import ConfigError
 from dinowm_rl.evaluation.protocol import draw_eval_episodes
-from dinowm_rl.evaluation.runner import summarize, wilson_interval
+from dinowm_rl.evaluation.runner import summarize
+from dinowm_rl.evaluation.stats import wilson_interval
 from helpers import CONF, load_recipe, tiny_config, tiny_settings
 
 

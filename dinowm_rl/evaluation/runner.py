@@ -11,6 +11,7 @@ from tqdm.auto import tqdm
 
 from dinowm_rl.evaluation.closed_loop import MPCController
 from dinowm_rl.evaluation.protocol import EvalEpisode
+from dinowm_rl.evaluation.stats import wilson_interval
 from dinowm_rl.train.distributed import World
 
 log = logging.getLogger(__name__)
@@ -113,21 +114,6 @@ def run_oracle_protocol(make_env, scorer, episodes: list[EvalEpisode], budget_to
     (scores,) = _gathered(world, scores)
     return {**summarize(scores), "episodes": scores, "seconds": time.time() - t0,
             "uses_simulator_state": True}
-
-
-def wilson_interval(successes: int, n: int, z: float = 1.959964) -> tuple[float, float]:
-    """The Wilson score 95 % interval of a binomial success rate (sensible at 0 and n successes too).
-
-    Examples:
-        >>> [round(v, 3) for v in wilson_interval(0, 20)]
-        [0.0, 0.161]
-    """
-    if n == 0:
-        return float("nan"), float("nan")
-    p = successes / n
-    centre = (p + z * z / (2 * n)) / (1 + z * z / n)
-    half = z * np.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / (1 + z * z / n)
-    return float(max(0.0, centre - half)), float(min(1.0, centre + half))
 
 
 def summarize(scores: list[dict]) -> dict:

@@ -1,0 +1,198 @@
+"""Comparing results files: seeds pooled per group, groups paired over the episodes they share.
+
+A *group* is one configuration run several times (training seeds, ``eval.seed`` sets); each run is
+a ``results.json`` of ``recipes/dinowm.py``. For every group this gives the pooled success rate
+with its Wilson 95 % interval, each run's rate and their spread, and the random, do-nothing and
+oracle rows pooled the same way. Each group is then compared with the reference group (the first):
+
+* **paired**, over the episodes both groups ran (matched by ``episode_key``, the hash of the start
+  and goal states, never by index): the difference of success rates with Newcombe's (1998) paired
+  interval and the exact McNemar test on the episodes where only one group succeeded. Pairing
+  removes the episodes' own difficulty from the comparison, so it tells smaller differences apart.
+* **unpaired**, over all episodes: the difference with Newcombe's hybrid score interval. This is
+  the only comparison between runs on other episodes (another ``eval.seed``, or a training seed
+  with its own dataset, whose ``eval.seed`` draws other states under the same indices).
+
+Pooled intervals treat every episode as independent. Runs of other training seeds vary more than
+that (PushT quick: 0.52 to 0.62 over three seeds), so read the runs' spread beside the interval.
+The intervals and the test are in :mod:`dinowm_rl.evaluation.stats`.
+"""
+from __future__ import annotations
+
+import json
+from collections import defaultdict
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from dinowm_rl.errors import DinoWMError
+from dinowm_rl.evaluation.stats import mcnemar_exact_p, newcombe_interval, paired_difference_interval, wilson_interval
+
+#: what must agree between every compared run: other values would compare other tasks
+PROTOCOL_KEYS = ("env", "metric", "goal_source", "sizes.eval_budget_env_steps", "sizes.goal_offset")
+
+
+class ResultsFileError(DinoWMError, ValueError):
+    """A results file cannot be read or compared. The message names the file and the key."""
+
+
+@dataclass
+class RunResults:
+    """The per-episode outcomes of one ``results.json``."""
+
+    path: Path
+    fields: dict  # the whole file
+    keys: list[str | None]  # episode_key per planner episode (None: a file written before the keys)
+    success: list[bool]
+    random: list[bool]  # empty: eval.random_baseline=false
+    oracle: list[bool]  # the oracle's episodes (the first oracle_n_episodes)
+    do_nothing: tuple[int, int] | None  # (successes, episodes) of the start states
+
+    def get(self, dotted: str):
+        value = self.fields
+        for part in dotted.split("."):
+            value = value.get(part) if isinstance(value, dict) else None
+        return value
+
+    @property
+    def rate(self) -> float:
+        return sum(self.success) / len(self.success)
+
+
+def _outcomes(path: Path, rows, name: str) -> list[bool]:
+    if not isinstance(rows, list) or any(not isinstance(r, dict) or "success" not in r for r in rows):
+        raise ResultsFileError(f"{path}: '{name}' is not a list of episode rows with 'success'; "
+                               f"is it a results.json written by recipes/dinowm.py?")
+    return [bool(r["success"]) for r in rows]
+
+
+def load_run(path: str | Path) -> RunResults:
+    """One run's ``results.json`` (or the run folder holding it), checked for per-episode rows."""
+    path = Path(path)
+    if path.is_dir():
+        path = path / "results.json"
+    if not path.is_file():
+        raise ResultsFileError(f"{path}: no such results file; give a results.json or the run folder holding one")
+    try:
+        fields = json.loads(path.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as err:
+        raise ResultsFileError(f"{path}: not JSON ({err}); a results file is written whole, so this one "
+                               f"is not a results.json of recipes/dinowm.py") from None
+    if not isinstance(fields, dict) or "episodes" not in fields:
+        raise ResultsFileError(f"{path}: no 'episodes' list; is it a results.json written by recipes/dinowm.py?")
+    success = _outcomes(path, fields["episodes"], "episodes")
+    if not success:
+        raise ResultsFileError(f"{path}: 'episodes' is empty; the run evaluated no episode (eval.n_episodes=0?)")
+    start = fields.get("start_summary") or {}
+    n = fields.get("n_episodes") or len(success)
+    rate = start.get("success_rate", fields.get("do_nothing_success_rate"))
+    do_nothing = (round(rate * n), n) if isinstance(rate, (int, float)) and rate == rate else None
+    return RunResults(path, fields, [r.get("episode_key") for r in fields["episodes"]], success,
+                      _outcomes(path, fields.get("random_episodes") or [], "random_episodes"),
+                      _outcomes(path, fields.get("oracle_episodes") or [], "oracle_episodes"), do_nothing)
+
+
+def check_protocol(runs: list[RunResults]) -> None:
+    """Every run must share :data:`PROTOCOL_KEYS`; the first mismatch is named with both files."""
+    first = runs[0]
+    for run in runs[1:]:
+        for key in PROTOCOL_KEYS:
+            if run.get(key) != first.get(key):
+                raise ResultsFileError(
+                    f"{key}: {first.get(key)!r} in {first.path} but {run.get(key)!r} in {run.path}; runs "
+                    f"on another {key} measure another task and are not compared (give them separately)")
+
+
+def _rate(successes: int, n: int) -> dict:
+    return {"successes": successes, "n": n, "rate": successes / n if n else None,
+            "ci95": list(wilson_interval(successes, n)) if n else None}
+
+
+@dataclass
+class GroupSummary:
+    """A group's pooled figures (see module doc)."""
+
+    name: str
+    runs: list[RunResults] = field(repr=False)
+    pooled: dict = field(init=False)
+
+    def __post_init__(self):
+        rates = [r.rate for r in self.runs]
+        pooled = _rate(sum(sum(r.success) for r in self.runs), sum(len(r.success) for r in self.runs))
+        nothing = [r.do_nothing for r in self.runs if r.do_nothing]
+        self.pooled = {
+            **pooled, "runs": len(self.runs), "run_rates": rates,
+            "run_mean": float(np.mean(rates)), "run_std": float(np.std(rates, ddof=1)) if len(rates) > 1 else None,
+            "training_seeds": sorted({r.get("seed") for r in self.runs}, key=str),
+            "eval_seeds": sorted({r.get("eval_seed") for r in self.runs}, key=str),
+            "planners": sorted({str(r.get("planner")) for r in self.runs}),
+            "uses_simulator_state": any(bool(r.get("planner_uses_simulator_state")) for r in self.runs),
+            "random": _rate(sum(sum(r.random) for r in self.runs), sum(len(r.random) for r in self.runs)),
+            "do_nothing": _rate(sum(s for s, _ in nothing), sum(n for _, n in nothing)),
+            "oracle": _rate(sum(sum(r.oracle) for r in self.runs), sum(len(r.oracle) for r in self.runs)),
+        }
+
+
+def paired_outcomes(reference: GroupSummary, other: GroupSummary) -> tuple[list[tuple[bool, bool]], str | None]:
+    """``(reference success, other success)`` per shared episode, and why there are none if so.
+
+    Episodes are matched by ``episode_key``. An episode a group ran several times (two training
+    seeds on one dataset) is paired run by run, in the order the files were given.
+    """
+    for run in reference.runs + other.runs:
+        if any(k is None for k in run.keys):
+            return [], (f"{run.path} has no episode keys (written before results recorded them); re-run it "
+                        f"with stages=[evaluate] to pair it")
+    outcomes: list[dict[str, list[bool]]] = []
+    for group in (reference, other):
+        by_key: dict[str, list[bool]] = defaultdict(list)
+        for run in group.runs:
+            for key, ok in zip(run.keys, run.success):
+                by_key[key].append(ok)
+        outcomes.append(by_key)
+    pairs = [pair for key in outcomes[0] if key in outcomes[1] for pair in zip(outcomes[0][key], outcomes[1][key])]
+    return pairs, None if pairs else "no shared episodes (other eval.seed or another dataset's episodes)"
+
+
+def compare(reference: GroupSummary, other: GroupSummary) -> dict:
+    """``other`` minus ``reference``: unpaired over all episodes, and paired over the shared ones.
+
+    ``basis`` says which one the verdict uses: ``paired`` where every episode of both groups is
+    paired, otherwise ``unpaired``."""
+    a, b = reference.pooled, other.pooled
+    low, high = newcombe_interval(b["successes"], b["n"], a["successes"], a["n"])
+    out = {"group": other.name, "reference": reference.name, "difference": b["rate"] - a["rate"],
+           "unpaired_ci95": [low, high], "paired": None}
+    pairs, why_not = paired_outcomes(reference, other)
+    if pairs:
+        both = sum(r and o for r, o in pairs)
+        other_only = sum(o and not r for r, o in pairs)
+        reference_only = sum(r and not o for r, o in pairs)
+        neither = len(pairs) - both - other_only - reference_only
+        out["paired"] = {"n_pairs": len(pairs), "both": both, "other_only": other_only,
+                         "reference_only": reference_only, "neither": neither,
+                         "difference": (other_only - reference_only) / len(pairs),
+                         "ci95": list(paired_difference_interval(both, other_only, reference_only, neither)),
+                         "mcnemar_p": mcnemar_exact_p(other_only, reference_only)}
+    out["paired_note"] = why_not
+    complete = pairs and len(pairs) == a["n"] == b["n"]
+    out["basis"] = "paired" if complete else "unpaired"
+    ci = out["paired"]["ci95"] if complete else out["unpaired_ci95"]
+    out["ci95"] = ci
+    out["distinguishable"] = bool(ci[0] > 0 or ci[1] < 0)
+    return out
+
+
+def compare_groups(groups: dict[str, list[str | Path]]) -> dict:
+    """Load every group's files, check they share the protocol, and compare each group with the first.
+
+    Returns ``{"groups": [pooled figures per group], "comparisons": [one per later group]}``.
+    """
+    if not groups or any(not paths for paths in groups.values()):
+        raise ResultsFileError("give at least one results file per group")
+    summaries = [GroupSummary(name, [load_run(p) for p in paths]) for name, paths in groups.items()]
+    check_protocol([run for s in summaries for run in s.runs])
+    rows = [{"group": s.name, **s.pooled, "files": [str(r.path) for r in s.runs]} for s in summaries]
+    return {"groups": rows, "comparisons": [compare(summaries[0], s) for s in summaries[1:]],
+            "protocol": {key: summaries[0].runs[0].get(key) for key in PROTOCOL_KEYS}}
