@@ -38,9 +38,9 @@ TINY_OVERRIDES = (
     "encoder.batch_size=32", "data.n_episodes=6", "data.steps=30", "data.workers=1", "model.depth=1", "model.heads=2",
     "model.dim_head=8", "model.mlp_dim=32", "model.latent_norm=none", "model.proprio_loss_weight=0.0",
     "train.epochs=1", "train.lr_schedule=constant", "train.batch_size=8", "train.max_steps_per_epoch=3",
-    "train.val_max_batches=2", "train.checkpoint_every=0", "planner.num_candidates=8", "planner.top_k=2",
-    "planner.optim_steps=2", "planner.horizon=2", "eval.n_episodes=2", "eval.budget=10", "eval.parallel=2",
-    "eval.video_episodes=1", "eval.oracle_workers=1",
+    "train.val_max_batches=2", "train.checkpoint_every=0", "preset.search.num_candidates=8",
+    "preset.search.top_k=2", "preset.search.optim_steps=2", "preset.search.horizon=2", "eval.n_episodes=2",
+    "eval.budget=10", "eval.parallel=2", "eval.video_episodes=1", "eval.oracle_workers=1",
 )
 
 
@@ -275,6 +275,22 @@ class PresetConfig(Checked):
     # the envs and models a preset was built and measured for (empty: any); others are refused, naming them
     envs: list = field(default_factory=list)
     models: list = field(default_factory=list)
+    # the search budget of the sampling planners, in CEM's words (SEARCH_KEYS); every planner's yaml
+    # reads the ones it has (`${oc.select:preset.search.horizon,5}`), so `planner=NAME` works at any
+    # preset, and `planner.<key>=...` still overrides the chosen planner alone
+    search: dict = field(default_factory=dict)
+
+    def check(self) -> None:
+        for key, value in self.search.items():
+            if key not in SEARCH_KEYS:
+                raise ConfigError(f"unknown config key 'preset.search.{key}'; known: "
+                                  + ", ".join(f"preset.search.{k}" for k in SEARCH_KEYS) + ".")
+            if not (isinstance(value, int) and not isinstance(value, bool) and value > 0):
+                raise ConfigError(f"config key 'preset.search.{key}' must be an integer > 0, got {value!r}.")
+
+
+#: what a preset's ``search`` sizes: plan length in tokens, samples and elites per iteration, iterations
+SEARCH_KEYS = ("horizon", "num_candidates", "top_k", "optim_steps")
 
 
 @dataclass

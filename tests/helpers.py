@@ -70,3 +70,11 @@ def adam_steps(model, loss_fn, steps: int, lr: float):
         loss.backward()
         opt.step()
     return loss
+
+
+def planner_yaml(name: str) -> dict:
+    """``recipes/conf/planner/<name>.yaml`` resolved with no preset: the planner's own defaults
+    (its ``${oc.select:preset.search.KEY,DEFAULT}`` sizes fall back to DEFAULT)."""
+    from omegaconf import OmegaConf
+
+    return OmegaConf.to_container(OmegaConf.load(CONF / "planner" / f"{name}.yaml"), resolve=True)

@@ -143,23 +143,25 @@ def test_the_published_paired_interval_is_narrower_than_treating_the_runs_as_ind
 
 
 def test_the_recipe_pairs_two_planners_on_one_checkpoint_and_not_two_datasets(tmp_path, capsys):
-    """End to end on tiny PushT runs: the same checkpoint re-planned is paired over every episode;
-    another training seed (its own dataset, the same eval.seed) is not."""
+    """End to end on tiny PushT runs: the same checkpoint re-planned (by `planner=gd` alone, which
+    takes the preset's horizon) is paired over every episode; another training seed (its own
+    dataset, the same eval.seed) is not."""
     recipe = load_recipe("dinowm")
     first = recipe.run(tiny_config(tmp_path / "s0", "eval.video_episodes=0"))
     assert all(len(ep["episode_key"]) == 16 for ep in first["episodes"])
-    recipe.run(tiny_config(tmp_path / "s0", "eval.video_episodes=0", "stages=[evaluate]", "planner=mppi",
-                           f"eval.checkpoint={tmp_path}/s0/run/checkpoints/last.pt", f"out_dir={tmp_path}/s0/mppi"))
+    recipe.run(tiny_config(tmp_path / "s0", "eval.video_episodes=0", "stages=[evaluate]", "planner=gd",
+                           f"eval.checkpoint={tmp_path}/s0/run/checkpoints/last.pt", f"out_dir={tmp_path}/s0/gd"))
     recipe.run(tiny_config(tmp_path / "s1", "eval.video_episodes=0", "seed=1"))
     compare = load_recipe("compare_results")
-    compare.main([str(tmp_path / "s0" / "run"), str(tmp_path / "s0" / "mppi"), str(tmp_path / "s1" / "run"),
+    compare.main([str(tmp_path / "s0" / "run"), str(tmp_path / "s0" / "gd"), str(tmp_path / "s1" / "run"),
                   "--out", str(tmp_path / "cmp")])
     report = json.loads((tmp_path / "cmp" / "comparison.json").read_text())
-    mppi, seed1 = report["comparisons"]
-    assert mppi["basis"] == "paired" and mppi["paired"]["n_pairs"] == first["n_episodes"]
+    gd, seed1 = report["comparisons"]
+    assert gd["basis"] == "paired" and gd["paired"]["n_pairs"] == first["n_episodes"]
+    assert report["groups"][1]["planners"] == ["gd"]
     assert seed1["basis"] == "unpaired" and seed1["paired"] is None
     printed = capsys.readouterr().out
-    assert "| run | 1 |" in printed and "mppi minus run" in printed and "(paired)" in printed
+    assert "| run | 1 |" in printed and "gd minus run" in printed and "(paired)" in printed
     assert (tmp_path / "cmp" / "comparison.md").read_text().startswith("# Comparison of 3 group(s)")
     with pytest.raises(SystemExit) as exited:
         compare.main([str(tmp_path / "s0" / "run"), str(tmp_path / "nowhere")])

@@ -7,7 +7,6 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-import yaml
 
 from dinowm_rl import DinoWMEnv, DinoWorldModel, WorldModelConfig
 from dinowm_rl.envs import make_env
@@ -15,6 +14,7 @@ from dinowm_rl.errors import ConfigError
 from dinowm_rl.planners import PLANNERS, PlanCEMPlanner, SequencePlanner, make_planner, planner_config
 from dinowm_rl.planners.gd import GDConfig, GDPlanner
 from dinowm_rl.planners.oracle import OracleConfig, SimulatorCEM, run_oracle_episode, state_cost, success_scales
+from helpers import planner_yaml
 from toy_planning import TargetEnv, cost, states
 
 GD_YAML = Path(__file__).resolve().parents[1] / "recipes" / "conf" / "planner" / "gd.yaml"
@@ -155,7 +155,7 @@ def test_registry_builds_gd_and_the_recipe_yaml_lists_every_default():
     assert (planner.planning_horizon, planner.restarts, planner.optimizer, planner.warm_start) == (2, 3, "sgd", True)
     assert GDConfig() == GDConfig(horizon=5, restarts=8, optim_steps=30, lr=0.1, optimizer="adam", noise_std=0.0,
                                   warm_start=False)
-    node = yaml.safe_load(GD_YAML.read_text())
+    node = planner_yaml("gd")
     assert node.pop("name") == "gd"
     assert planner_config("gd", node) == GDConfig()
     assert set(node) == set(GDConfig.__dataclass_fields__)

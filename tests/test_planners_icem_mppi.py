@@ -7,7 +7,6 @@ from pathlib import Path
 
 import pytest
 import torch
-import yaml
 from tensordict import TensorDict
 from tensordict.nn import TensorDictModule
 from torch import nn
@@ -19,6 +18,7 @@ from dinowm_rl.planners import PlanCEMPlanner, SequencePlanner
 from dinowm_rl.planners.icem import ICEMConfig, ICEMPlanner, colored_noise, population_sizes
 from dinowm_rl.planners.mppi import MPPIConfig, MPPIPlanner, mppi_weights
 from dinowm_rl.planners.registry import PLANNERS, make_planner, planner_config
+from helpers import planner_yaml
 
 CONF = Path(__file__).resolve().parents[1] / "recipes" / "conf" / "planner"
 
@@ -305,7 +305,7 @@ def test_the_registry_builds_both_from_their_yaml(name, cls, config):
     entry = PLANNERS.get(name)
     assert entry.config is config and entry.returns_plan
     text = (CONF / f"{name}.yaml").read_text()
-    options = yaml.safe_load(text)
+    options = planner_yaml(name)
     assert options.pop("name") == name
     assert planner_config(name, options) == config()  # the yaml holds the defaults
     fields = [f.name for f in dataclasses.fields(config)]
@@ -322,8 +322,7 @@ def test_the_registry_builds_both_from_their_yaml(name, cls, config):
 
 
 def test_icem_yaml_sizes_match_cem():
-    cem = yaml.safe_load((CONF / "cem.yaml").read_text())
-    options = yaml.safe_load((CONF / "icem.yaml").read_text())
+    cem, options = planner_yaml("cem"), planner_yaml("icem")
     assert all(options[key] == cem[key] for key in ("horizon", "num_candidates", "top_k", "optim_steps"))
 
 

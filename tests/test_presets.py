@@ -128,3 +128,40 @@ def test_medium_preset_refuses_envs_and_models_it_was_not_measured_for(override,
                                           f"not {named}"):
         validate_config(_preset("medium", "env=pusht", override))
     validate_config(_preset("medium", "env=pusht", override, "preset.envs=[]", "preset.models=[]"))
+
+
+SEARCH = ("horizon", "num_candidates", "top_k", "optim_steps")
+
+
+@pytest.mark.parametrize("preset, env", [("quick", "pusht"), ("quick", "wall"), ("medium", "pusht"), ("paper", "pusht"),
+                                         ("paper", "wall"), ("paper", "pointmaze")])
+@pytest.mark.parametrize("planner", ["cem", "cem_plan", "icem", "mppi", "gd", "oracle"])
+def test_every_planner_is_one_override_away_at_every_preset(preset, env, planner):
+    """`planner=NAME` alone works at every preset: each planner reads the preset's search sizes it has."""
+    from dinowm_rl import pipeline
+
+    cfg = _preset(preset, f"env={env}", f"planner={planner}")
+    options = pipeline.planner_config_of(validate_config(cfg))
+    search = {k: cfg.preset.search[k] for k in SEARCH}
+    shared = ["horizon"] if planner == "gd" else list(SEARCH)  # gd: CEM's samples and iterations are not its sizes
+    assert all(getattr(options, k) == search[k] for k in shared)
+    if planner == "gd":
+        assert (options.restarts, options.optim_steps) == (8, 30)
+
+
+def test_a_planner_key_overrides_the_chosen_planner_and_a_search_key_every_planner():
+    cfg = validate_config(_preset("quick", "planner=gd", "planner.horizon=2", "preset.search.horizon=4"))
+    assert cfg.planner["horizon"] == 2
+    assert validate_config(_preset("quick", "preset.search.horizon=4")).planner["horizon"] == 4
+    assert validate_config(_preset("quick", "planner.num_candidates=50")).planner["num_candidates"] == 50
+    with pytest.raises(ConfigError, match=r"unknown option planner\.top_k for planner=gd"):  # a user's key still counts
+        from dinowm_rl import pipeline
+
+        pipeline.planner_config_of(validate_config(_preset("quick", "planner=gd", "+planner.top_k=3")))
+
+
+@pytest.mark.parametrize("override, said", [("+preset.search.samples=4", r"unknown config key 'preset\.search\.samples'"),
+                                            ("preset.search.horizon=0", r"'preset\.search\.horizon' must be an integer > 0")])
+def test_bad_search_sizes_are_refused_by_key(override, said):
+    with pytest.raises(ConfigError, match=said):
+        validate_config(_preset("quick", override))

@@ -78,8 +78,7 @@ def test_toy_model_trains_through_the_trainer_and_plans_through_the_closed_loop(
 
 def test_toy_planner_plans_through_the_recipe(tmp_path, extra_conf):
     results = _recipe().run(tiny_config(tmp_path, extra_conf, "planner=toy_shooting", "eval.actions_per_plan=2",
-                                        "eval.video_episodes=0", "eval.random_baseline=false",
-                                        *(f"~planner.{k}" for k in ("num_candidates", "top_k", "optim_steps"))))
+                                        "eval.video_episodes=0", "eval.random_baseline=false"))
     assert results["planner"] == "toy_shooting" and results["n_episodes"] == 2
 
 

@@ -111,7 +111,6 @@ def planner_config(name: str, options: Mapping[str, Any]):
         raise ConfigError(
             f"unknown option planner.{unknown[0]} for planner={name}; known: "
             + ", ".join(f"planner.{key}" for key in known)
-            + f" (if a preset set it for another planner, drop it with `~planner.{unknown[0]}`)"
         )
     return config(**options)
 

@@ -5,5 +5,5 @@
 data: {n_episodes: 20000, steps: 100}
 env: {frameskip: 5}
 model: {history: 3}
-planner: {horizon: 5, num_candidates: 300, top_k: 30, optim_steps: 30}
+preset: {search: {horizon: 5, num_candidates: 300, top_k: 30, optim_steps: 30}}   # the planners' sizes (planner/*.yaml read them)
 eval: {n_episodes: 50}

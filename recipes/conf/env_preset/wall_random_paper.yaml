@@ -6,5 +6,5 @@
 data: {n_episodes: 10240, steps: 50}
 env: {frameskip: 5}
 model: {history: 1}
-planner: {horizon: 5, num_candidates: 300, top_k: 30, optim_steps: 10}
+preset: {search: {horizon: 5, num_candidates: 300, top_k: 30, optim_steps: 10}}   # the planners' sizes (planner/*.yaml read them)
 eval: {n_episodes: 50, budget: 50}

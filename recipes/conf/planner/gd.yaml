@@ -2,9 +2,10 @@
 # (dinowm_rl.planners.gd.GDPlanner): random restarts optimised in one batch, projected into the
 # action box after every step; the best restart is the plan. Returns whole plans
 # (eval.actions_per_plan > 1 works). Model calls per plan: (optim_steps + 1) rollouts of
-# `restarts` sequences, optim_steps of them with a backward pass.
+# `restarts` sequences, optim_steps of them with a backward pass. Of the preset's `preset.search`
+# it takes the horizon only: CEM's samples and iterations are not its restarts and gradient steps.
 name: gd
-horizon: 5          # action tokens per plan
+horizon: ${oc.select:preset.search.horizon,5}          # action tokens per plan
 restarts: 8         # random initial sequences, N(0, 1) in normalised action units, optimised together
 optim_steps: 30     # gradient steps per plan (each one rollout + backward through the predictor)
 lr: 0.1             # optimiser learning rate, in normalised action units

@@ -1,12 +1,12 @@
 # MPPI: the mean moves to the average of the samples weighted by softmax(return / temperature),
-# computed stably (finite for any reward scale). Sizes as cem's.
+# computed stably (finite for any reward scale). Sizes as cem's (the preset's `preset.search`).
 name: mppi
-horizon: 5          # action tokens per plan
-num_candidates: 300 # samples per iteration
-optim_steps: 30     # MPPI iterations per plan
+horizon: ${oc.select:preset.search.horizon,5}          # action tokens per plan
+num_candidates: ${oc.select:preset.search.num_candidates,300} # samples per iteration
+optim_steps: ${oc.select:preset.search.optim_steps,30}     # MPPI iterations per plan
 temperature: 0.1    # softmax temperature in reward units: small -> argmax, large -> plain average
 noise_std: 1.0      # sampling std (normalised action units); the initial one with update_std
 update_std: false   # refit the std to the weighted samples after each iteration
 min_std: 0.01       # lower bound of the refitted std
-top_k: null         # weight only the best top_k samples (1 = argmax); null weights all of them
+top_k: ${oc.select:preset.search.top_k,null}         # weight only the best top_k samples (1 = argmax); null weights all of them
 warm_start: true    # start from the previous plan, shifted by the actions executed

@@ -15,6 +15,7 @@
 defaults:
   - override /encoder: pixels
 preset:
+  search: {horizon: 3, num_candidates: 300, top_k: 30, optim_steps: 10}   # every planner's sizes (planner/*.yaml read them)
   name: medium
   note: "CPU medium scale, PushT only: pixels encoder (no weights: blurred, pooled 64 px frame), 1000 x 60-step trajectories, 4-block predictor, latent_norm=scale, proprio_loss_weight=1, 20 epochs with a cosine lr, CEM horizon 3, 300x10 (30 elites), 50 episodes (simulator oracle on the first 10)"
   envs: [pusht]
@@ -29,5 +30,4 @@ data:
   workers: 2
 model: {history: 3}   # the predictor's sizes and losses: model_preset/dinowm_medium.yaml
 train: {epochs: 20, batch_size: 32, lr_predictor: 5.0e-4, lr_schedule: cosine, checkpoint_every: 500}
-planner: {horizon: 3, num_candidates: 300, top_k: 30, optim_steps: 10}
 eval: {n_episodes: 50, oracle_episodes: 10, budget: 50, parallel: 10, video_episodes: 4, precision: auto}

@@ -2,6 +2,7 @@
 # The paper's sizes (GPU scale). The paper's PushT data are 18,500 noisy replays of expert
 # demonstrations; ours come from the scripted explorer (no expert data ships here).
 preset:
+  search: {horizon: 5, num_candidates: 300, top_k: 30, optim_steps: 30}   # every planner's sizes (planner/*.yaml read them)
   name: paper
   note: paper sizes; data from the scripted explorer, not expert replays
 # Disk: 18,500 x 101 frames stored at 196 px are ~215 GB; their latents would add ~280 GB, so
@@ -17,5 +18,4 @@ data:
   steps: 100
 model: {history: 3}   # the model's own sizes: model_preset/<model>_paper.yaml
 train: {epochs: 100, batch_size: 32}
-planner: {horizon: 5, num_candidates: 300, top_k: 30, optim_steps: 30}
 eval: {n_episodes: 50, budget: 50, parallel: 10}

@@ -20,6 +20,7 @@
 defaults:
   - override /encoder: quick/${env}
 preset:
+  search: {horizon: 3, num_candidates: 96, top_k: 10, optim_steps: 5}   # every planner's sizes (planner/*.yaml read them)
   name: quick
   note: "CPU smoke scale: UNTRAINED ResNet-18 encoder (pooled, 64 px), 200 x 60-step trajectories, 2-block predictor, 20 epochs, CEM horizon 3, 96x5, bf16 where native (else fp32), 50 episodes (simulator oracle on the first 10)"
 env:
@@ -32,5 +33,4 @@ data:
   steps: 60
 model: {history: 3}   # the model's own sizes: model_preset/<model>_quick.yaml
 train: {epochs: 20, batch_size: 32, lr_predictor: 5.0e-4, checkpoint_every: 200}
-planner: {horizon: 3, num_candidates: 96, top_k: 10, optim_steps: 5}
 eval: {n_episodes: 50, oracle_episodes: 10, budget: 50, parallel: 10, video_episodes: 4, precision: auto}   # bf16 only where the CPU has it natively
