@@ -178,7 +178,7 @@ def test_registry_entries_expose_their_config_and_whether_they_return_plans():
         ("cem_plan", {"warm_start": "yes"}, r"'planner\.warm_start' must be true or false, got 'yes'"),
         ("cem_plan", {"init_std": 0.0}, r"'planner\.init_std' must be > 0, got 0"),
         ("cem", {"precision": "fp32"}, r"unknown option planner\.precision for planner=cem; known: planner\.horizon, "
-                                       r"planner\.num_candidates, planner\.top_k, planner\.optim_steps \(if a preset"),
+                                       r"planner\.num_candidates, planner\.top_k, planner\.optim_steps$"),
         ("cem", {"warm_start": True}, r"unknown option planner\.warm_start"),
     ],
 )

@@ -609,6 +609,32 @@ def test_a_marker_another_rank_is_writing_is_not_a_foreign_file(tmp_path):
         check_replaceable(tmp_path, "run", "out_dir")
 
 
+def test_a_marker_another_rank_publishes_between_the_two_looks_is_not_a_foreign_file(tmp_path, monkeypatch):
+    """The other window of the same race: rank 0 renames its marker into place after rank 1 read
+    "no marker" and before rank 1 lists the folder, which then shows only our marker."""
+    from dinowm_rl.data import atomic
+    from dinowm_rl.errors import DataError
+
+    real, reads = atomic.owner_kind, []
+
+    def owner_kind_while_rank_0_publishes(folder):
+        reads.append(folder)
+        if len(reads) == 1:  # rank 1's first read: no marker yet; rank 0 publishes it right after
+            atomic.mark_owned(folder, "run")
+            return None
+        return real(folder)
+
+    monkeypatch.setattr(atomic, "owner_kind", owner_kind_while_rank_0_publishes)
+    atomic.check_replaceable(tmp_path, "run", "out_dir")
+    assert len(reads) == 2
+    (tmp_path / atomic.OWNER_MARKER).unlink()
+    atomic.mark_owned(tmp_path, "dataset")  # a marker of another kind stays a refusal
+    reads.clear()
+    reads.append("done")  # no more publishing
+    with pytest.raises(DataError, match="already holds files"):
+        atomic.check_replaceable(tmp_path, "run", "out_dir")
+
+
 @pytest.mark.parametrize("model", ["dreamerv3", "iris", "tdmpc2"])
 def test_a_frame_decoder_for_a_model_without_frame_latents_is_refused_before_any_data(tmp_path, model):
     # the decoder decodes frozen-encoder latents; these models learn their own encoder from pixels

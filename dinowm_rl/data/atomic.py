@@ -104,7 +104,7 @@ def check_replaceable(folder: Path, kind: str, key: str, ignore: tuple[str, ...]
     # another process of ours (a torchrun rank) may be writing the marker right now: its temp file is ours
     ignore = (*ignore, f".{OWNER_MARKER}.tmp-*")
     foreign = sorted(p.name for p in folder.iterdir() if not any(fnmatch.fnmatch(p.name, pat) for pat in ignore))
-    if foreign:
+    if foreign and owner_kind(folder) != kind:  # read again: that rank may have published it since the first read
         shown = ", ".join(foreign[:3]) + (", ..." if len(foreign) > 3 else "")
         raise DataError(
             f"{key}={str(folder)!r} already holds files that dinowm-rl did not write ({shown}); "
