@@ -147,11 +147,12 @@ def test_the_recipe_pairs_two_planners_on_one_checkpoint_and_not_two_datasets(tm
     takes the preset's horizon) is paired over every episode; another training seed (its own
     dataset, the same eval.seed) is not."""
     recipe = load_recipe("dinowm")
-    first = recipe.run(tiny_config(tmp_path / "s0", "eval.video_episodes=0"))
+    fast = ("eval.video_episodes=0", "eval.oracle=false")  # the rows compared are the planners'
+    first = recipe.run(tiny_config(tmp_path / "s0", *fast))
     assert all(len(ep["episode_key"]) == 16 for ep in first["episodes"])
-    recipe.run(tiny_config(tmp_path / "s0", "eval.video_episodes=0", "stages=[evaluate]", "planner=gd",
+    recipe.run(tiny_config(tmp_path / "s0", *fast, "stages=[evaluate]", "planner=gd",
                            f"eval.checkpoint={tmp_path}/s0/run/checkpoints/last.pt", f"out_dir={tmp_path}/s0/gd"))
-    recipe.run(tiny_config(tmp_path / "s1", "eval.video_episodes=0", "seed=1"))
+    recipe.run(tiny_config(tmp_path / "s1", *fast, "seed=1"))
     compare = load_recipe("compare_results")
     compare.main([str(tmp_path / "s0" / "run"), str(tmp_path / "s0" / "gd"), str(tmp_path / "s1" / "run"),
                   "--out", str(tmp_path / "cmp")])
