@@ -12,7 +12,9 @@ observation and of the goal).
 Rows: the paper's open-loop "CEM" and "GD" and its "MPC" (CEM replanning after every token),
 then iCEM, MPPI and GD with MPC, then random actions, doing nothing, and the oracle (CEM in the
 real simulator, which uses simulator state: an upper bound, not a result of the method).
-Each planner's sizes are set here, at about the search budget of the configured CEM.
+Each planner's sizes are set here, at about the search budget of the configured CEM. Every planner
+row also gives its success minus the MPC CEM row's over the same episodes, paired by episode
+(Newcombe's interval and McNemar's exact p, as ``recipes/compare_results.py``).
 """
 from __future__ import annotations
 
@@ -36,6 +38,7 @@ from dinowm import run as run_recipe  # noqa: E402
 from dinowm_rl import pipeline  # noqa: E402
 from dinowm_rl.config import resolve_device, validate_config  # noqa: E402
 from dinowm_rl.errors import DinoWMError  # noqa: E402
+from dinowm_rl.evaluation.compare import pair_by_key, paired_summary  # noqa: E402
 from dinowm_rl.evaluation.flops import count_flops  # noqa: E402
 from dinowm_rl.evaluation.setup import prepare_evaluation  # noqa: E402
 from dinowm_rl.evaluation.tables import Column, write_tables  # noqa: E402
@@ -84,16 +87,34 @@ def run(cfg: DictConfig) -> list[dict]:
         table.append({"row": label, "planner": planner["name"], "mode": mode, "success_rate": r["success_rate"],
                       "seconds_per_plan": r["plan_seconds"] / (batches * plans), "plans_per_episode": plans,
                       "flops_per_episode": episode_flops(row, encoder, device, dataset),
-                      "n_episodes": r["n_episodes"], "planner_options": planner})
+                      "n_episodes": r["n_episodes"], "planner_options": planner,
+                      "episodes": [{"episode_key": e["episode_key"], "success": e["success"]} for e in r["episodes"]]})
         if baselines:
             extra = [("random actions", r["random_success_rate"]), ("do nothing", r["do_nothing_success_rate"]),
                      ("oracle: CEM in the simulator (uses simulator state)", r["oracle_success_rate"])]
+    add_paired_differences(table, reference="MPC (torchrl CEM)")
     for label, rate in extra:
         table.append({"row": label, "planner": "-", "mode": "mpc", "success_rate": rate, "seconds_per_plan": None,
                       "plans_per_episode": None, "flops_per_episode": None, "n_episodes": ev.n_episodes,
                       "planner_options": {}})
     write_planner_tables(out, table, settings)
     return table
+
+
+def add_paired_differences(table: list[dict], reference: str) -> None:
+    """Each planner row's success minus the ``reference`` row's over the same episodes, paired
+    (Newcombe's interval, McNemar's exact test: :mod:`dinowm_rl.evaluation.compare`), as
+    ``minus_reference`` and the ``versus_reference`` text of the Markdown table."""
+    ref = next(r for r in table if r["row"] == reference)
+    outcomes = lambda row: [(e["episode_key"], e["success"]) for e in row["episodes"]]  # noqa: E731
+    for row in table:
+        if row is ref:
+            row["versus_reference"] = "reference"
+            continue
+        paired = paired_summary(pair_by_key(outcomes(ref), outcomes(row)))
+        low, high = paired["ci95"]
+        row["minus_reference"] = paired
+        row["versus_reference"] = f"{paired['difference']:+.2f} [{low:+.2f}, {high:+.2f}], p {paired['mcnemar_p']:.2f}"
 
 
 def episode_flops(row, encoder, device, dataset) -> int:
@@ -105,7 +126,8 @@ def episode_flops(row, encoder, device, dataset) -> int:
 
 COLUMNS = [Column("row", "row"), Column("success", "success_rate", "{:.2f}"),
            Column("seconds per plan", "seconds_per_plan", "{:.2f}"), Column("plans per episode", "plans_per_episode"),
-           Column("GFLOP per episode", "gflops_per_episode", "{:.1f}")]
+           Column("GFLOP per episode", "gflops_per_episode", "{:.1f}"),
+           Column("minus MPC CEM, paired [95 %], McNemar p", "versus_reference")]
 CSV_KEYS = ["row", "planner", "mode", "success_rate", "seconds_per_plan", "plans_per_episode", "flops_per_episode",
             "n_episodes"]
 

@@ -120,3 +120,11 @@ def test_planner_comparison_recipe_writes_the_table(tmp_path):
     assert all(flops[r] > 0 for r in rows[:6]) and flops["do nothing"] is None and "GFLOP per episode" in md
     # MPC replans after each of the 2 budget tokens; open loop plans once: more FLOPs per episode
     assert flops["MPC (torchrl CEM)"] > flops["CEM (open loop)"]
+    # every planner row against the MPC CEM row, paired over the same episodes
+    by_row = {r["row"]: r for r in table}
+    assert by_row["MPC (torchrl CEM)"]["versus_reference"] == "reference" and "minus MPC CEM, paired" in md
+    for name in rows[:6]:
+        if name != "MPC (torchrl CEM)":
+            paired, row = by_row[name]["minus_reference"], by_row[name]
+            assert paired["n_pairs"] == 2
+            assert paired["difference"] == row["success_rate"] - by_row["MPC (torchrl CEM)"]["success_rate"]

@@ -134,24 +134,43 @@ class GroupSummary:
         }
 
 
-def paired_outcomes(reference: GroupSummary, other: GroupSummary) -> tuple[list[tuple[bool, bool]], str | None]:
-    """``(reference success, other success)`` per shared episode, and why there are none if so.
+def pair_by_key(reference: list[tuple[str, bool]], other: list[tuple[str, bool]]) -> list[tuple[bool, bool]]:
+    """``(reference success, other success)`` for every ``episode_key`` both lists hold, in the
+    reference's order. A key repeated in both (two runs of one episode) pairs repeat by repeat.
 
-    Episodes are matched by ``episode_key``. An episode a group ran several times (two training
-    seeds on one dataset) is paired run by run, in the order the files were given.
+    Examples:
+        >>> pair_by_key([("a", True), ("b", False)], [("b", True), ("c", True), ("a", True)])
+        [(True, True), (False, True)]
     """
+    by_key: list[dict[str, list[bool]]] = [defaultdict(list), defaultdict(list)]
+    for table, rows in zip(by_key, (reference, other)):
+        for key, ok in rows:
+            table[key].append(ok)
+    return [pair for key in by_key[0] if key in by_key[1] for pair in zip(by_key[0][key], by_key[1][key])]
+
+
+def paired_summary(pairs: list[tuple[bool, bool]]) -> dict:
+    """The paired 2 x 2 table of ``(reference, other)`` outcomes, ``other`` minus ``reference`` with
+    Newcombe's paired interval, and the exact McNemar p-value."""
+    both = sum(r and o for r, o in pairs)
+    other_only = sum(o and not r for r, o in pairs)
+    reference_only = sum(r and not o for r, o in pairs)
+    neither = len(pairs) - both - other_only - reference_only
+    return {"n_pairs": len(pairs), "both": both, "other_only": other_only, "reference_only": reference_only,
+            "neither": neither, "difference": (other_only - reference_only) / len(pairs),
+            "ci95": list(paired_difference_interval(both, other_only, reference_only, neither)),
+            "mcnemar_p": mcnemar_exact_p(other_only, reference_only)}
+
+
+def paired_outcomes(reference: GroupSummary, other: GroupSummary) -> tuple[list[tuple[bool, bool]], str | None]:
+    """The two groups' outcomes over their shared episodes (:func:`pair_by_key`, files in the order
+    given), and why there are none if so."""
     for run in reference.runs + other.runs:
         if any(k is None for k in run.keys):
             return [], (f"{run.path} has no episode keys (written before results recorded them); re-run it "
                         f"with stages=[evaluate] to pair it")
-    outcomes: list[dict[str, list[bool]]] = []
-    for group in (reference, other):
-        by_key: dict[str, list[bool]] = defaultdict(list)
-        for run in group.runs:
-            for key, ok in zip(run.keys, run.success):
-                by_key[key].append(ok)
-        outcomes.append(by_key)
-    pairs = [pair for key in outcomes[0] if key in outcomes[1] for pair in zip(outcomes[0][key], outcomes[1][key])]
+    outcomes = [[row for run in group.runs for row in zip(run.keys, run.success)] for group in (reference, other)]
+    pairs = pair_by_key(*outcomes)
     return pairs, None if pairs else "no shared episodes (other eval.seed or another dataset's episodes)"
 
 
@@ -166,15 +185,7 @@ def compare(reference: GroupSummary, other: GroupSummary) -> dict:
            "unpaired_ci95": [low, high], "paired": None}
     pairs, why_not = paired_outcomes(reference, other)
     if pairs:
-        both = sum(r and o for r, o in pairs)
-        other_only = sum(o and not r for r, o in pairs)
-        reference_only = sum(r and not o for r, o in pairs)
-        neither = len(pairs) - both - other_only - reference_only
-        out["paired"] = {"n_pairs": len(pairs), "both": both, "other_only": other_only,
-                         "reference_only": reference_only, "neither": neither,
-                         "difference": (other_only - reference_only) / len(pairs),
-                         "ci95": list(paired_difference_interval(both, other_only, reference_only, neither)),
-                         "mcnemar_p": mcnemar_exact_p(other_only, reference_only)}
+        out["paired"] = paired_summary(pairs)
     out["paired_note"] = why_not
     complete = pairs and len(pairs) == a["n"] == b["n"]
     out["basis"] = "paired" if complete else "unpaired"
