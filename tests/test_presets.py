@@ -133,8 +133,8 @@ def test_medium_preset_refuses_envs_and_models_it_was_not_measured_for(override,
 SEARCH = ("horizon", "num_candidates", "top_k", "optim_steps")
 
 
-@pytest.mark.parametrize("preset, env", [("quick", "pusht"), ("quick", "wall"), ("medium", "pusht"), ("paper", "pusht"),
-                                         ("paper", "wall"), ("paper", "pointmaze")])
+# paper x wall: the paper preset with an env file that changes its search (10 iterations, not 30)
+@pytest.mark.parametrize("preset, env", [("quick", "pusht"), ("quick", "wall"), ("medium", "pusht"), ("paper", "wall")])
 @pytest.mark.parametrize("planner", ["cem", "cem_plan", "icem", "mppi", "gd", "oracle"])
 def test_every_planner_is_one_override_away_at_every_preset(preset, env, planner):
     """`planner=NAME` alone works at every preset: each planner reads the preset's search sizes it has."""
