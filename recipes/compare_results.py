@@ -20,11 +20,13 @@ import logging
 import sys
 from pathlib import Path
 
+from dinowm_rl.data.atomic import check_replaceable, mark_owned
 from dinowm_rl.errors import DinoWMError
 from dinowm_rl.evaluation.compare import compare_groups
 from dinowm_rl.evaluation.tables import Column, markdown_table, write_tables
 
 log = logging.getLogger("compare_results")
+KIND = "comparison"  # the ownership marker of an --out folder: new, empty, or one this recipe wrote
 
 
 def _interval(value, ci) -> str:
@@ -118,6 +120,8 @@ def main(argv: list[str]) -> None:
     logging.basicConfig(level=logging.INFO, format="%(message)s")
     groups, out = parse_groups(argv)
     try:
+        if out is not None:
+            check_replaceable(out, KIND, "--out")  # never writes into a folder it did not create
         report = compare_groups(groups)
     except DinoWMError as err:
         log.error("%s", err)
@@ -131,6 +135,7 @@ def main(argv: list[str]) -> None:
         print(line)
     if out is not None:
         out.mkdir(parents=True, exist_ok=True)
+        mark_owned(out, KIND)
         paths = write_tables(out, "comparison", head, COLUMNS, rows, CSV_KEYS,
                              meta={"groups": report["groups"], "comparisons": report["comparisons"],
                                    "protocol": report["protocol"]})

@@ -167,3 +167,17 @@ def test_the_recipe_pairs_two_planners_on_one_checkpoint_and_not_two_datasets(tm
     with pytest.raises(SystemExit) as exited:
         compare.main([str(tmp_path / "s0" / "run"), str(tmp_path / "nowhere")])
     assert exited.value.code == 2
+
+
+def test_out_is_refused_when_it_holds_files_the_recipe_did_not_write(tmp_path):
+    a = write_results(tmp_path / "a" / "results.json", [True, False], ["k0", "k1"])
+    compare = load_recipe("compare_results")
+    mine = tmp_path / "notes"
+    mine.mkdir()
+    (mine / "comparison.md").write_text("my own notes")
+    with pytest.raises(SystemExit) as exited:
+        compare.main([str(a), "--out", str(mine)])
+    assert exited.value.code == 2 and (mine / "comparison.md").read_text() == "my own notes"
+    compare.main([str(a), "--out", str(tmp_path / "cmp")])
+    compare.main([str(a), "--out", str(tmp_path / "cmp")])  # its own folder: rewritten
+    assert (tmp_path / "cmp" / "comparison.md").read_text().startswith("# Comparison of 1 group(s)")

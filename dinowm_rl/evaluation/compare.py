@@ -109,6 +109,11 @@ def _rate(successes: int, n: int) -> dict:
             "ci95": list(wilson_interval(successes, n)) if n else None}
 
 
+def _pooled(outcomes: list[list[bool]]) -> dict:
+    """:func:`_rate` of several runs' outcome lists taken as one."""
+    return _rate(sum(map(sum, outcomes)), sum(map(len, outcomes)))
+
+
 @dataclass
 class GroupSummary:
     """A group's pooled figures (see module doc)."""
@@ -119,7 +124,7 @@ class GroupSummary:
 
     def __post_init__(self):
         rates = [r.rate for r in self.runs]
-        pooled = _rate(sum(sum(r.success) for r in self.runs), sum(len(r.success) for r in self.runs))
+        pooled = _pooled([r.success for r in self.runs])
         nothing = [r.do_nothing for r in self.runs if r.do_nothing]
         self.pooled = {
             **pooled, "runs": len(self.runs), "run_rates": rates,
@@ -128,9 +133,9 @@ class GroupSummary:
             "eval_seeds": sorted({r.get("eval_seed") for r in self.runs}, key=str),
             "planners": sorted({str(r.get("planner")) for r in self.runs}),
             "uses_simulator_state": any(bool(r.get("planner_uses_simulator_state")) for r in self.runs),
-            "random": _rate(sum(sum(r.random) for r in self.runs), sum(len(r.random) for r in self.runs)),
+            "random": _pooled([r.random for r in self.runs]),
             "do_nothing": _rate(sum(s for s, _ in nothing), sum(n for _, n in nothing)),
-            "oracle": _rate(sum(sum(r.oracle) for r in self.runs), sum(len(r.oracle) for r in self.runs)),
+            "oracle": _pooled([r.oracle for r in self.runs]),
         }
 
 
