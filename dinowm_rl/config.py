@@ -17,11 +17,12 @@ import dataclasses
 import inspect
 import typing
 from dataclasses import dataclass, field
-from typing import Any
-
-import torch
+from typing import TYPE_CHECKING, Any
 
 from dinowm_rl.errors import ConfigError
+
+if TYPE_CHECKING:  # torch is imported where a device is resolved: checking a config needs none of it
+    import torch
 
 STAGES = ("generate", "encode", "train", "evaluate")
 
@@ -411,6 +412,8 @@ def check_entry_options(group: str, entry, options: dict, skip: tuple[str, ...] 
 
 
 def resolve_device(name: str) -> torch.device:
+    import torch
+
     if name == "auto":
         return torch.device("cuda" if torch.cuda.is_available() else "cpu")
     try:

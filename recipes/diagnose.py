@@ -25,21 +25,25 @@ checkpoint: ``${out_dir}/checkpoints/last.pt`` or ``eval.checkpoint``. See docs/
 """
 from __future__ import annotations
 
+import sys
+from pathlib import Path
+
 from dinowm_rl.runtime import reexec_with_tuned_malloc
 
 if __name__ == "__main__":  # first: a restart (CPU allocator setting, dinowm_rl/runtime.py) then repeats no import
     reexec_with_tuned_malloc()
+    from dinowm_rl.command_line import check_overrides as check_command_line  # light: no torch yet
+
+    check_command_line(Path(__file__).resolve().parent / "conf", sys.argv[1:])  # a typo is one line and exit 2 before the imports
 
 import logging  # noqa: E402
-import sys  # noqa: E402
 import time  # noqa: E402
-from pathlib import Path  # noqa: E402
 
 import hydra  # noqa: E402
 from omegaconf import DictConfig  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from dinowm import CONF, check_overrides  # noqa: E402  (the main recipe's config tree)
+from dinowm import CONF  # noqa: E402  (the main recipe's config tree)
 
 from dinowm_rl import pipeline  # noqa: E402
 from dinowm_rl.config import resolve_device, validate_config  # noqa: E402
@@ -206,5 +210,4 @@ def main(cfg: DictConfig) -> None:
 
 
 if __name__ == "__main__":
-    check_overrides(sys.argv[1:])
     main()

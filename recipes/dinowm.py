@@ -13,18 +13,38 @@ Each stage does its own work and reads what earlier runs left on disk, checked:
 """
 from __future__ import annotations
 
+import sys
+from pathlib import Path
+
 from dinowm_rl.runtime import reexec_with_tuned_malloc
 
 if __name__ == "__main__":  # first: a restart (CPU allocator setting, dinowm_rl/runtime.py) then repeats no import
     reexec_with_tuned_malloc()
 
+from dinowm_rl import command_line  # noqa: E402  (light: Hydra and the config schema, no torch)
+
+CONF = str(Path(__file__).resolve().parent / "conf")  # absolute: dinowm_pusht.py imports this module
+
+
+def check_overrides(argv: list[str]) -> None:
+    """Compose and validate the command line's config before Hydra's own entry point and before
+    torch is imported: an unknown group option (``planner=nope``), key or value is one line on
+    stderr with exit code 2 within seconds, not Hydra's text and exit 1 after the imports."""
+    command_line.check_overrides(CONF, argv)
+
+
+def quick_encoder_hint(hydra_error: str) -> str | None:
+    """See :func:`dinowm_rl.command_line.quick_encoder_hint` (this recipe's config tree)."""
+    return command_line.quick_encoder_hint(CONF, hydra_error)
+
+
+if __name__ == "__main__":
+    check_overrides(sys.argv[1:])
+
 import dataclasses  # noqa: E402
 import logging  # noqa: E402
-import re  # noqa: E402
-import sys  # noqa: E402
 import time  # noqa: E402
 from functools import partial  # noqa: E402
-from pathlib import Path  # noqa: E402
 
 import hydra  # noqa: E402
 from omegaconf import DictConfig  # noqa: E402
@@ -333,40 +353,6 @@ def write_planning_imagination(path: Path, decoder, planned: dict, setup, frames
     write_episode_video(path, episodes, goals, labels, fps=4)
 
 
-CONF = str(Path(__file__).resolve().parent / "conf")  # absolute: dinowm_pusht.py imports this module
-
-
-def check_overrides(argv: list[str]) -> None:
-    """Compose the config once before Hydra's own entry point, so that an unknown group option
-    (``planner=nope``) or key is our one-line error with exit code 2, not Hydra's text and exit 1."""
-    from hydra import compose, initialize_config_dir
-    from hydra.errors import HydraException
-    from omegaconf.errors import OmegaConfBaseException
-
-    overrides = [a for a in argv if not a.startswith("-")]
-    try:
-        with initialize_config_dir(config_dir=CONF, version_base="1.3"):
-            compose("config", overrides=overrides)
-    except (HydraException, OmegaConfBaseException) as err:
-        text = str(err) + (f": {err.__cause__}" if err.__cause__ is not None else "")
-        lines = [line.strip() for line in text.split("Config search path")[0].splitlines() if line.strip()]
-        print(f"[dinowm][ERROR] - config error: {quick_encoder_hint(text) or ' '.join(lines)}", file=sys.stderr)
-        sys.exit(2)
-
-
-def quick_encoder_hint(hydra_error: str) -> str | None:
-    """For Hydra's "Could not find 'encoder/quick/<env>'": which file a new env lacks, and its
-    lines (preset=quick picks its encoder per env); None for any other error."""
-    found = re.search(r"Could not find 'encoder/quick/([^']+)'", hydra_error)
-    if found is None:
-        return None
-    env = found.group(1)
-    path = Path(CONF) / "encoder" / "quick" / f"{env}.yaml"
-    return (f"preset=quick picks its encoder per env, from encoder/quick/<env>.yaml, and env={env} has none. "
-            f"Create {path} with the lines 'defaults:', '  - /encoder/resnet18@_here_', '  - _self_' (the "
-            f"untrained ResNet-18 of the other envs), or pass encoder=NAME.")
-
-
 @hydra.main(config_path=CONF, config_name="config", version_base="1.3")
 def main(cfg: DictConfig) -> None:
     try:
@@ -377,5 +363,4 @@ def main(cfg: DictConfig) -> None:
 
 
 if __name__ == "__main__":
-    check_overrides(sys.argv[1:])
     main()

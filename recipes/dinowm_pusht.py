@@ -9,13 +9,16 @@ checkpoints/ (last.pt, world_model.safetensors + .json). See recipes/dinowm.py f
 """
 from __future__ import annotations
 
+import sys
+from pathlib import Path
+
 from dinowm_rl.runtime import reexec_with_tuned_malloc
 
 if __name__ == "__main__":  # first: a restart (CPU allocator setting, dinowm_rl/runtime.py) then repeats no import
     reexec_with_tuned_malloc()
+    from dinowm_rl.command_line import check_overrides as check_command_line  # light: no torch yet
 
-import sys  # noqa: E402
-from pathlib import Path  # noqa: E402
+    check_command_line(Path(__file__).resolve().parent / "conf", sys.argv[1:])  # a typo is one line and exit 2 before the imports
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from dinowm import check_overrides, main, run  # noqa: E402  (the generic recipe; PushT is its default env)
@@ -24,5 +27,4 @@ from dinowm import check_overrides, main, run  # noqa: E402  (the generic recipe
 __all__ = ["check_overrides", "main", "run"]
 
 if __name__ == "__main__":
-    check_overrides(sys.argv[1:])
     main()

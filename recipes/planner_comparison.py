@@ -18,21 +18,25 @@ row also gives its success minus the MPC CEM row's over the same episodes, paire
 """
 from __future__ import annotations
 
+import sys
+from pathlib import Path
+
 from dinowm_rl.runtime import reexec_with_tuned_malloc
 
 if __name__ == "__main__":  # first: a restart (CPU allocator setting, dinowm_rl/runtime.py) then repeats no import
     reexec_with_tuned_malloc()
+    from dinowm_rl.command_line import check_overrides as check_command_line  # light: no torch yet
+
+    check_command_line(Path(__file__).resolve().parent / "conf", sys.argv[1:])  # a typo is one line and exit 2 before the imports
 
 import dataclasses  # noqa: E402
 import logging  # noqa: E402
-import sys  # noqa: E402
-from pathlib import Path  # noqa: E402
 
 import hydra  # noqa: E402
 from omegaconf import DictConfig, OmegaConf  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from dinowm import CONF, check_overrides, evaluate  # noqa: E402
+from dinowm import CONF, evaluate  # noqa: E402
 from dinowm import run as run_recipe  # noqa: E402
 
 from dinowm_rl import pipeline  # noqa: E402
@@ -152,5 +156,4 @@ def main(cfg: DictConfig) -> None:
 
 
 if __name__ == "__main__":
-    check_overrides(sys.argv[1:])
     main()

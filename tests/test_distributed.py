@@ -33,6 +33,22 @@ def run(tmp: Path, out: str, *overrides: str, ranks: int = 1) -> subprocess.Comp
     return done
 
 
+def run_here(tmp: Path, out: str, *overrides: str) -> dict:
+    """One process, in this one (no second import of torch and TorchRL), on one thread like the ranks."""
+    from hydra import compose, initialize_config_dir
+
+    from helpers import CONF, load_recipe
+
+    with initialize_config_dir(config_dir=str(CONF), version_base="1.3"):
+        cfg = compose("config", overrides=[*DDP_TINY, f"out_dir={tmp}/{out}", f"data.dir={tmp}/data", *overrides])
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        return load_recipe("dinowm").run(cfg)
+    finally:
+        torch.set_num_threads(threads)
+
+
 def params(tmp: Path, out: str) -> dict:
     return torch.load(tmp / out / "checkpoints" / "last.pt", map_location="cpu", weights_only=True)["model"]
 
@@ -44,28 +60,31 @@ def max_difference(a: dict, b: dict) -> float:
 
 @pytest.fixture(scope="module")
 def ddp_runs(tmp_path_factory):
+    """Two torchrun launches (each costs its ranks' imports: about 30 s here); the one-process runs
+    they are compared with run in this process."""
     tmp = tmp_path_factory.mktemp("ddp")
     # two ranks generate (rank 0), encode (rank 0) and train one epoch, then stop
     run(tmp, "ddp", "stages=[generate,encode,train]", "train.epochs=1", ranks=2)
     after_one = params(tmp, "ddp")
-    # ... and resume for the second epoch, then evaluate on rank 0
+    # ... and resume for the second epoch, then evaluate, the ranks sharing the episodes
     run(tmp, "ddp", "stages=[train,evaluate]", "train.epochs=2", "train.resume=true", ranks=2)
-    run(tmp, "ddp_straight", "stages=[train]", "train.epochs=2", ranks=2)  # two epochs without a stop
-    run(tmp, "single", "stages=[train]", "train.epochs=2")  # one process, same global batch
-    run(tmp, "single_eval", "stages=[evaluate]", f"eval.checkpoint={tmp}/ddp/checkpoints/last.pt")
+    run_here(tmp, "single_one", "stages=[train]", "train.epochs=1")  # one process, the same global batch
+    run_here(tmp, "single", "stages=[train]", "train.epochs=2")  # ... two epochs without a stop
+    run_here(tmp, "single_eval", "stages=[evaluate]", f"eval.checkpoint={tmp}/ddp/checkpoints/last.pt")
     return tmp, after_one
 
 
 def test_two_ranks_train_the_same_parameters_as_one_process(ddp_runs):
     tmp, after_one = ddp_runs
-    single, ddp = params(tmp, "single"), params(tmp, "ddp_straight")
-    assert max_difference(after_one, single) > 100 * ATOL  # a second epoch moved them: the check can fail
-    assert max_difference(ddp, single) < ATOL
+    assert max_difference(after_one, params(tmp, "single")) > 100 * ATOL  # a second epoch moves them: the check can fail
+    assert max_difference(after_one, params(tmp, "single_one")) < ATOL
 
 
 def test_resume_after_a_stop_between_epochs_reaches_the_uninterrupted_parameters(ddp_runs):
+    """The resumed two-rank run ends where one process training both epochs without a stop ends
+    (which two ranks without a stop reach too: the test above, at each epoch)."""
     tmp, _ = ddp_runs
-    assert max_difference(params(tmp, "ddp"), params(tmp, "ddp_straight")) < ATOL
+    assert max_difference(params(tmp, "ddp"), params(tmp, "single")) < ATOL
     payload = torch.load(tmp / "ddp" / "checkpoints" / "last.pt", map_location="cpu", weights_only=True)
     assert payload["epoch"] == 2 and len(payload["torch_rng_per_rank"]) == 2
 

@@ -1,5 +1,6 @@
 """End to end on tiny sizes: generate, encode, train, plan with torchrl's CEMPlanner, write outputs."""
 import json
+import logging
 from pathlib import Path
 
 import pytest
@@ -72,10 +73,13 @@ def test_visual_only_replans_the_same_episodes_as_a_run_with_alpha_zero(tmp_path
     assert final(results["episodes"]) != final(results["visual_only_episodes"])  # without proprio it planned otherwise
 
 
-def test_executing_several_actions_per_plan(tmp_path):
+def test_executing_several_actions_per_plan(tmp_path, caplog):
+    caplog.set_level(logging.INFO, logger="dinowm")
     results = _recipe().run(tiny_config(tmp_path, "planner=cem_plan", "eval.actions_per_plan=2", "eval.random_baseline=false",
                                         "eval.video_episodes=0", "planner.warm_start=true"))
     assert results["planner"] == "cem_plan" and results["n_episodes"] == 2
+    final = [r.getMessage() for r in caplog.records if "over 2 episodes; results in" in r.getMessage()]
+    assert len(final) == 1 and "random not run [eval.random_baseline=false]" in final[0] and "nan" not in final[0]
 
 
 @pytest.mark.parametrize(
@@ -90,21 +94,34 @@ def test_bad_config_values_name_the_key(tmp_path, override, key):
 
 
 def test_the_command_line_entry_point(tmp_path):
-    """`python recipes/dinowm_pusht.py ...` itself: hydra, the allocator re-exec, exit codes."""
+    """`python recipes/dinowm_pusht.py ...` itself: hydra, the allocator re-exec, exit codes, no
+    progress bars with progress=false (part of TINY), one file mode for every output."""
+    import os
+    import stat
     import subprocess
     import sys
 
     from helpers import TINY
 
     args = [sys.executable, str(RECIPE), *TINY, f"out_dir={tmp_path}/run", f"data.dir={tmp_path}/data",
-            "eval.n_episodes=1", "eval.parallel=1", "eval.video_episodes=0", "eval.random_baseline=false"]
+            "eval.n_episodes=2", "eval.parallel=1"]
     done = subprocess.run(args, capture_output=True, text=True, timeout=300)
     assert done.returncode == 0, done.stderr[-2000:]
-    saved = json.loads((tmp_path / "run" / "results.json").read_text())
-    assert saved["n_episodes"] == 1 and saved["malloc_tuned"] is True
-    final = [line for line in (done.stdout + done.stderr).splitlines() if "over 1 episodes; results in" in line]
-    assert len(final) == 1 and "random not run [eval.random_baseline=false]" in final[0] and "nan" not in final[0]
+    out = tmp_path / "run"
+    saved = json.loads((out / "results.json").read_text())
+    assert saved["n_episodes"] == 2 and saved["malloc_tuned"] is True
+    final = [line for line in (done.stdout + done.stderr).splitlines() if "over 2 episodes; results in" in line]
+    assert len(final) == 1 and "random" in final[0] and "nan" not in final[0]
+    for bar in ("plan (", "random actions", "train epoch", "collect pusht", "encode dinov2", "%|"):
+        assert bar not in done.stderr, bar
+    umask = os.umask(0)
+    os.umask(umask)
+    modes = {name: stat.S_IMODE((out / name).stat().st_mode)
+             for name in ("results.json", "planning.gif", "losses.png", "checkpoints/last.pt",
+                          "checkpoints/world_model.safetensors", "checkpoints/world_model.json")}
+    assert modes == {name: 0o666 & ~umask for name in modes}
 
+    # a bad value fails before torch is imported (dinowm_rl/command_line.py): one line, exit code 2
     bad = subprocess.run([*args, "train.batch_size=0"], capture_output=True, text=True, timeout=300)
     assert bad.returncode == 2
     assert "train.batch_size" in bad.stdout + bad.stderr and "Traceback" not in bad.stdout + bad.stderr

@@ -571,22 +571,8 @@ def test_truncated_checkpoint_message_is_one_line(work, recipe):
     assert str(last) in msg and "weights_only" not in msg
 
 
-# -- 17./18. progress bars and file modes -------------------------------------------------------
-def test_progress_false_draws_no_bars_and_outputs_share_one_mode(tmp_path):
-    done = cli(tmp_path, "eval.n_episodes=2", "eval.parallel=1")  # progress=false is part of TINY
-    assert done.returncode == 0, (done.stdout + done.stderr)[-3000:]
-    for bar in ("plan (", "random actions", "train epoch", "collect pusht", "encode dinov2", "%|"):
-        assert bar not in done.stderr, bar
-    out = tmp_path / "run"
-    umask = os.umask(0)
-    os.umask(umask)
-    wanted = 0o666 & ~umask
-    modes = {name: stat.S_IMODE((out / name).stat().st_mode)
-             for name in ("results.json", "planning.gif", "losses.png", "checkpoints/last.pt",
-                          "checkpoints/world_model.safetensors", "checkpoints/world_model.json")}
-    assert modes == {name: wanted for name in modes}
-
-
+# -- 17./18. progress bars and file modes ---------------------------------------------------------
+# (the command line's own run: tests/test_recipe_smoke.py::test_the_command_line_entry_point)
 def test_in_process_outputs_share_one_mode(trained):
     out = trained / "run"
     umask = os.umask(0)
