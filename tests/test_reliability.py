@@ -401,6 +401,21 @@ def test_unknown_group_option_on_the_command_line_is_one_line_exit_2(tmp_path):
     assert_user_error(done, "planner.precision")
 
 
+@pytest.mark.parametrize("script", ["dinowm.py", "dinowm_pusht.py", "planner_comparison.py", "diagnose.py"])
+def test_a_bad_command_line_fails_before_torch_is_imported(script):
+    """The recipes check their command line first (dinowm_rl/command_line.py): a typo costs a second,
+    not the 10-15 s of importing torch, tensordict and TorchRL."""
+    code = ("import runpy, sys\n"
+            f"sys.argv = [{str(RECIPE.parent / script)!r}, 'train.batch_size=0']\n"
+            "try:\n    runpy.run_path(sys.argv[0], run_name='__main__')\n"
+            "except SystemExit as done:\n"
+            "    print('exit', done.code, sorted(m for m in ('torch', 'tensordict', 'torchrl') if m in sys.modules))\n")
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120,
+                          env={**os.environ, "DINOWM_DEFAULT_MALLOC": "1"})
+    assert done.stdout.strip() == "exit 2 []", done.stdout + done.stderr[-2000:]  # exit code 2, none imported
+    assert done.stderr.strip().splitlines() == ["[dinowm][ERROR] - config key 'train.batch_size' must be > 0, got 0."]
+
+
 def test_a_new_env_without_a_quick_encoder_file_is_told_which_file_to_add(tmp_path, monkeypatch, capsys):
     # a user registers env `mine` (its conf/env file) but adds no encoder/quick/mine.yaml
     recipe = load_recipe("dinowm")
