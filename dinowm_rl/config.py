@@ -31,8 +31,8 @@ STAGES = ("generate", "encode", "train", "evaluate")
 #: untrained DINOv2 patch encoder, whose patches the mask, decoder and shared-prefix tests need, and the
 #: paper's losses, one collection process and a constant lr, which PushT's quick files change
 #: (env_preset/pusht_quick.yaml, model_env_preset/dinowm_pusht_quick.yaml). The oracle rolls its few
-#: candidates out in this process: spawning roll-out workers (each imports torch) would cost more than
-#: all of the tiny run's planning; the worker pool has its own tests, and one recipe test turns it on.
+#: candidates out in this process: starting roll-out workers (their server imports torch once) would cost
+#: more than all of the tiny run's planning; the worker pool has its own tests, and one recipe test turns it on.
 TINY_OVERRIDES = (
     "preset=quick", "encoder=dinov2_vits14", "progress=false", "env.render_size=28", "encoder.resolution=28",
     "encoder.weights=random",

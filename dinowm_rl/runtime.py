@@ -8,12 +8,14 @@ that cost as much as the matmuls (quick-size predictor, CEM 64 x 4 over 10 episo
 ``MALLOC_MMAP_THRESHOLD_`` environment variable can, and glibc reads it only at start-up:
 entry points therefore re-execute themselves once with it set.
 
-Also here: :func:`release_at_exit`, the exit hook of worker processes.
+Also here: :func:`worker_context`, how worker processes start, and :func:`release_at_exit`, their
+exit hook.
 """
 from __future__ import annotations
 
 import atexit
 import gc
+import multiprocessing
 import os
 import sys
 from typing import Callable
@@ -62,6 +64,44 @@ def resolve_precision(precision: str, device) -> str:
     if precision != "auto":
         return precision
     return "bf16" if native_bf16(device) else "fp32"
+
+
+#: what the worker processes' server imports once (see :func:`worker_context`): the roll-out and
+#: data-collection workers' own modules, with torch, TorchRL and the env registry under them
+WORKER_PRELOAD = ("dinowm_rl.envs.rollouts", "dinowm_rl.data.dataset")
+WORKER_START_ENV = "DINOWM_WORKER_START_METHOD"  # set to spawn for fresh interpreters (the earlier way)
+
+
+def worker_context() -> multiprocessing.context.BaseContext:
+    """The start method of every worker pool here (roll-out workers, data collection): ``forkserver``.
+
+    Each worker is forked from a server process that imported :data:`WORKER_PRELOAD` once and did
+    nothing else, so a worker starts in milliseconds, where a spawned one imports torch, tensordict
+    and TorchRL again (10-15 s of CPU each on a 2-core machine) and re-imports the calling script.
+    The server has run no torch op, opened no OpenGL/EGL context and holds no thread pool, so a
+    worker inherits none of them, as with ``spawn`` (forking the calling process itself would
+    inherit them, which is unsafe). The server starts on the first pool and serves every later one
+    of this process. Where ``forkserver`` does not exist (Windows), or with the environment variable
+    ``DINOWM_WORKER_START_METHOD=spawn``, ``spawn``: the results are the same either way.
+
+    A worker knows only what the preloaded modules import: an env registered at run time in the
+    calling process is unknown there, as in a spawned worker (the pools then fall back to this
+    process, saying so).
+
+    Examples:
+        >>> worker_context().get_start_method() in ("forkserver", "spawn")
+        True
+    """
+    method = os.environ.get(WORKER_START_ENV, "forkserver")
+    if method not in ("forkserver", "spawn"):
+        from dinowm_rl.errors import ConfigError
+
+        raise ConfigError(f"environment variable {WORKER_START_ENV}={method!r}: use forkserver (the default) or spawn")
+    if method == "spawn" or "forkserver" not in multiprocessing.get_all_start_methods():  # Windows: spawn
+        return multiprocessing.get_context("spawn")
+    context = multiprocessing.get_context("forkserver")
+    context.set_forkserver_preload(list(WORKER_PRELOAD))  # without __main__: the calling script is not re-run
+    return context
 
 
 def release_at_exit(release: Callable[[], None]) -> None:

@@ -9,7 +9,7 @@ MODULES = [
     "dinowm_rl.models.world_model", "dinowm_rl.model_env", "dinowm_rl.envs.pusht", "dinowm_rl.envs.registry",
     "dinowm_rl.encoders.dinov2", "dinowm_rl.envs.base", "dinowm_rl.envs.point", "dinowm_rl.data.collection",
     "dinowm_rl.evaluation.cells", "dinowm_rl.models.tdmpc2", "dinowm_rl.evaluation.stats",
-    "dinowm_rl.evaluation.protocol", "dinowm_rl.evaluation.tables", "dinowm_rl.evaluation.compare", "dinowm_rl.command_line",
+    "dinowm_rl.evaluation.protocol", "dinowm_rl.evaluation.tables", "dinowm_rl.evaluation.compare", "dinowm_rl.command_line", "dinowm_rl.runtime",
 ]
 
 

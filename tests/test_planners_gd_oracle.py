@@ -277,7 +277,7 @@ def test_a_rollout_pool_kept_across_episodes_stays_open_and_a_lambda_cannot_go_t
 
 
 def test_rollout_workers_that_cannot_build_the_env_fall_back_to_this_process(caplog, monkeypatch):
-    """An env registered at run time is unknown to spawned workers: the pool warns and rolls out here."""
+    """An env registered at run time is unknown to the worker processes: the pool warns and rolls out here."""
     from functools import partial
 
     from dinowm_rl.envs import ENVS

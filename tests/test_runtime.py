@@ -3,7 +3,10 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 from dinowm_rl import runtime
+from dinowm_rl.errors import ConfigError
 
 
 def test_reexec_sets_the_allocator_variable_once(monkeypatch):
@@ -65,3 +68,22 @@ def test_scripts_restart_before_importing_torch():
         done = subprocess.run([sys.executable, "-c", _PROBE, str(script)], capture_output=True, text=True,
                               env=env, cwd=ROOT, timeout=300)
         assert done.stdout.strip() == "restarted first", (script.name, done.stdout, done.stderr[-2000:])
+
+
+def test_worker_processes_fork_from_a_server_that_imported_the_library_not_from_this_process(monkeypatch):
+    """The roll-out and collection pools (runtime.worker_context): a worker's parent is the server,
+    which preloaded the workers' modules, not this process (a spawned worker's parent would be this
+    process, and it would import torch again); the server serves every later pool too."""
+    from concurrent.futures import ProcessPoolExecutor
+
+    parents = set()
+    for _ in range(2):
+        with ProcessPoolExecutor(2, mp_context=runtime.worker_context()) as pool:
+            parents |= {pool.submit(os.getppid).result() for _ in range(4)}
+    assert len(parents) == 1 and os.getpid() not in parents
+    monkeypatch.setenv(runtime.WORKER_START_ENV, "spawn")  # the way back: fresh interpreters, children of this process
+    with ProcessPoolExecutor(1, mp_context=runtime.worker_context()) as pool:
+        assert pool.submit(os.getppid).result() == os.getpid()
+    monkeypatch.setenv(runtime.WORKER_START_ENV, "fork")
+    with pytest.raises(ConfigError, match="DINOWM_WORKER_START_METHOD='fork': use forkserver"):
+        runtime.worker_context()

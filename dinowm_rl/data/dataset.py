@@ -124,12 +124,13 @@ def _episodes(spec: DatasetSpec, workers: int):
         collector = _EpisodeCollector(spec)
         yield from map(collector, range(spec.n_episodes))
         return
-    import multiprocessing
     from concurrent.futures import ProcessPoolExecutor
 
-    # spawn: a fresh interpreter per worker (forking a process holding OpenGL/EGL or torch threads is unsafe)
-    context = multiprocessing.get_context("spawn")
-    with ProcessPoolExecutor(workers, mp_context=context, initializer=_init_worker, initargs=(spec,)) as pool:
+    from dinowm_rl.runtime import worker_context
+
+    # forked from a server that only imported (forking this process, which may hold OpenGL/EGL or
+    # torch threads, is unsafe; spawning re-imports torch in every worker)
+    with ProcessPoolExecutor(workers, mp_context=worker_context(), initializer=_init_worker, initargs=(spec,)) as pool:
         yield from pool.map(_collect_in_worker, range(spec.n_episodes), chunksize=max(1, min(8, spec.n_episodes // (4 * workers))))
 
 

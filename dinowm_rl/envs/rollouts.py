@@ -6,13 +6,12 @@ candidate action sequences per plan by setting a true state on a copy of the rea
 running the raw actions, nothing rendered. The simulators step from Python (pymunk's
 substeps, MuJoCo's control loop), so threads do not run them in parallel; a
 :class:`RolloutPool` with ``workers > 1`` splits the rows into that many contiguous chunks, each
-rolled out by a spawned worker process on its own env copy, and joins them in order: the
+rolled out by a worker process (:func:`~dinowm_rl.runtime.worker_context`) on its own env copy, and joins them in order: the
 states are the same, bit for bit, as with one process.
 """
 from __future__ import annotations
 
 import logging
-import multiprocessing
 import pickle
 from concurrent.futures import ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
@@ -21,7 +20,7 @@ from typing import Callable
 import numpy as np
 
 from dinowm_rl.envs.base import GoalEnv
-from dinowm_rl.runtime import release_at_exit
+from dinowm_rl.runtime import release_at_exit, worker_context
 
 log = logging.getLogger(__name__)
 
@@ -60,14 +59,15 @@ def _worker_roll_out(starts: np.ndarray, tokens: np.ndarray) -> np.ndarray:
 
 class RolloutPool:
     """Copies of a real env that roll candidates out: this process (``workers=1``) or ``workers``
-    spawned processes, started on first use and kept until :meth:`close`.
+    worker processes (:func:`~dinowm_rl.runtime.worker_context`), started on first use and kept
+    until :meth:`close`.
 
     Args:
         make_env: factory of the real env; with ``workers > 1`` it must be picklable (a
             module-level function or a ``functools.partial`` of one, not a lambda).
         workers: processes rolling rows out; batches of fewer than ``2 * workers`` rows run here.
             If the workers cannot start (``make_env`` fails there, e.g. for an env registered at
-            run time, which a spawned process does not know), a warning says so and every later
+            run time, which a worker process does not know), a warning says so and every later
             batch runs here: the results are the same.
 
     Examples:
@@ -101,8 +101,8 @@ class RolloutPool:
         starts = np.broadcast_to(starts, (len(tokens), starts.shape[-1]))
         if self.workers == 1 or len(tokens) < 2 * self.workers:
             return roll_out(self.env, starts, tokens)
-        if self._executor is None:  # spawned, not forked: no torch thread state is inherited
-            self._executor = ProcessPoolExecutor(self.workers, mp_context=multiprocessing.get_context("spawn"),
+        if self._executor is None:  # forked from a clean server: no torch thread state is inherited
+            self._executor = ProcessPoolExecutor(self.workers, mp_context=worker_context(),
                                                  initializer=_start_worker, initargs=(self.make_env,))
         chunks = np.array_split(np.arange(len(tokens)), self.workers)
         try:
@@ -110,7 +110,7 @@ class RolloutPool:
         except BrokenProcessPool as err:
             log.warning("the %d roll-out worker processes failed (%s; a worker's traceback is above): rolling out in "
                         "this process from now on, with the same results. An env registered at run time is unknown "
-                        "to spawned workers; eval.oracle_workers=1 skips them.", self.workers, err)
+                        "to worker processes; eval.oracle_workers=1 skips them.", self.workers, err)
             self._executor.shutdown(cancel_futures=True)
             self._executor, self.workers = None, 1
             return roll_out(self.env, starts, tokens)

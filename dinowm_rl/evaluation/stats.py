@@ -1,9 +1,12 @@
-"""Interval estimates and tests for success rates over episodes (numpy and scipy only).
+"""Interval estimates and tests for success rates and distances over episodes (numpy and scipy only).
 
 * :func:`wilson_interval`: one success rate;
 * :func:`newcombe_interval`: the difference of two rates over independent episodes;
 * :func:`paired_difference_interval` and :func:`mcnemar_exact_p`: the difference of two rates
-  over the same episodes (each run by both).
+  over the same episodes (each run by both);
+* :func:`mean_interval`, :func:`welch_interval` and :func:`wilcoxon_signed_rank_p`: a mean
+  distance (the chamfer envs' headline), the difference of two over independent episodes, and a
+  test of paired differences (with :func:`mean_interval` of the differences for their interval).
 
 All intervals are 95 %. The examples check published values (Fagerland, Lydersen and Laake,
 *Statistical Analysis of Contingency Tables*, 2017).
@@ -74,3 +77,54 @@ def mcnemar_exact_p(first_only: int, second_only: int) -> float:
 
     discordant = first_only + second_only
     return 1.0 if discordant == 0 else float(binomtest(first_only, discordant, 0.5).pvalue)
+
+
+def mean_interval(values) -> tuple[float, float]:
+    """Student's t 95 % interval of the mean of ``values`` (per-episode distances; nan with fewer than 2).
+
+    Examples:
+        >>> [round(v, 3) for v in mean_interval([1.0, 2.0, 3.0, 4.0])]  # 2.5 -+ 3.182 * 1.291 / 2
+        [0.446, 4.554]
+    """
+    from scipy.stats import t
+
+    x = np.asarray(values, dtype=np.float64)
+    if len(x) < 2:
+        return float("nan"), float("nan")
+    half = float(t.ppf(0.975, len(x) - 1) * x.std(ddof=1) / math.sqrt(len(x)))
+    return float(x.mean()) - half, float(x.mean()) + half
+
+
+def welch_interval(first, second) -> tuple[float, float]:
+    """Welch's 95 % interval of ``mean(first) - mean(second)`` over independent episodes.
+
+    Examples:
+        >>> [round(v, 3) for v in welch_interval([1.0, 2.0, 3.0], [1.0, 2.0, 3.0])]  # 4 dof: -+ 2.776 * 0.8165
+        [-2.267, 2.267]
+    """
+    from scipy.stats import t
+
+    a, b = np.asarray(first, dtype=np.float64), np.asarray(second, dtype=np.float64)
+    if len(a) < 2 or len(b) < 2:
+        return float("nan"), float("nan")
+    va, vb = a.var(ddof=1) / len(a), b.var(ddof=1) / len(b)
+    se = math.sqrt(va + vb)
+    if se == 0:
+        return float(a.mean() - b.mean()), float(a.mean() - b.mean())
+    dof = (va + vb) ** 2 / (va ** 2 / (len(a) - 1) + vb ** 2 / (len(b) - 1))
+    d, half = float(a.mean() - b.mean()), float(t.ppf(0.975, dof) * se)
+    return d - half, d + half
+
+
+def wilcoxon_signed_rank_p(differences) -> float:
+    """Two-sided Wilcoxon signed-rank p-value of paired differences (zeros dropped; 1.0 when all are 0).
+
+    Examples:
+        >>> round(wilcoxon_signed_rank_p([0.5, 1.0, 1.5, 2.0, 2.5, 3.0]), 4)  # every one positive: 2 / 2**6
+        0.0312
+    """
+    from scipy.stats import wilcoxon
+
+    d = np.asarray(differences, dtype=np.float64)
+    d = d[d != 0]
+    return 1.0 if len(d) == 0 else float(wilcoxon(d).pvalue)
