@@ -117,7 +117,7 @@ def release_at_exit(release: Callable[[], None]) -> None:
 
     Examples:
         >>> holder = {"env": object()}
-        >>> release_at_exit(lambda: holder.clear())  # at exit: holder emptied, then gc.collect()
+        >>> release_at_exit(holder.clear)  # at exit: holder emptied, then gc.collect()
     """
     def run() -> None:
         release()

@@ -10,8 +10,11 @@ the reference. The table gives each group's pooled success rate with its Wilson 
 each run's rate, the random, do-nothing and oracle rows, and the difference from the reference:
 paired over the episodes both ran (matched by the hash of their start and goal states: McNemar's
 exact test and Newcombe's paired interval), else unpaired (Newcombe's interval). The last lines say,
-per group, whether the interval excludes 0. Runs of another env, metric, goal source, budget or
-goal offset are refused: they measure another task. See docs/evaluation.md, "Comparing runs".
+per group, whether the interval excludes 0. For the chamfer envs (granular, rope) a second table
+gives the mean final chamfer distance (lower is better) the same way: t intervals, and the paired
+difference with the Wilcoxon signed-rank test (else Welch's interval). Runs of another env, metric,
+goal source, budget or goal offset are refused: they measure another task. See docs/evaluation.md,
+"Comparing runs".
 """
 from __future__ import annotations
 
@@ -69,6 +72,63 @@ def table_rows(report: dict) -> list[dict]:
     return rows
 
 
+def _mean(figure: dict) -> str:
+    return "-" if figure["mean"] is None else f"{figure['mean']:.3f} ({figure['n']})"
+
+
+def _distance_versus(comparison: dict | None) -> str:
+    if comparison is None:
+        return "reference"
+    d = comparison["distance"]
+    text = f"{d['difference']:+.3f} [{d['ci95'][0]:+.3f}, {d['ci95'][1]:+.3f}] {d['basis']}"
+    if d["paired"] and d["basis"] == "paired":
+        text += f" over {d['paired']['n_pairs']}, Wilcoxon p {d['paired']['wilcoxon_p']:.3f}"
+    return text
+
+
+def distance_rows(report: dict) -> list[dict]:
+    """One row per group of the chamfer envs' distance table ([] for a success-only metric)."""
+    if not report["groups"][0]["distance"]:
+        return []
+    versus = {c["group"]: c for c in report["comparisons"]}
+    rows = []
+    for group in report["groups"]:
+        g, c = group["distance"], versus.get(group["group"])
+        rows.append({  # keys of their own ("d_"): the CSV joins these rows with table_rows'
+            "group": group["group"] + (" (simulator state)" if group["uses_simulator_state"] else ""),
+            "d_episodes": g["n"], "d_mean": f"{g['mean']:.3f} [{g['ci95'][0]:.3f}, {g['ci95'][1]:.3f}]",
+            "d_run_means": " ".join(f"{m:.3f}" for m in g["run_means"]), "d_run_std": g["run_std"],
+            "d_random": _mean(g["random"]), "d_do_nothing": _mean(g["do_nothing"]), "d_oracle": _mean(g["oracle"]),
+            "d_versus_reference": _distance_versus(c),
+        })
+    return rows
+
+
+DISTANCE_COLUMNS = [Column("group", "group"), Column("episodes", "d_episodes"),
+                    Column("mean distance [95 %]", "d_mean"), Column("per run", "d_run_means"),
+                    Column("sd over runs", "d_run_std", "{:.3f}"), Column("random", "d_random"),
+                    Column("do nothing", "d_do_nothing"), Column("oracle (simulator state)", "d_oracle"),
+                    Column("minus reference [95 %]", "d_versus_reference")]
+#: the chamfer columns of comparison.csv (empty for a success-only metric)
+DISTANCE_CSV_KEYS = ["mean_distance", "distance_difference", "distance_ci95_low", "distance_ci95_high",
+                     "distance_basis", "wilcoxon_p"]
+
+
+def distance_csv_fields(report: dict) -> dict[str, dict]:
+    """Per group, :data:`DISTANCE_CSV_KEYS`' values."""
+    versus = {c["group"]: c["distance"] for c in report["comparisons"]}
+    out = {}
+    for group in report["groups"]:
+        d = versus.get(group["group"])
+        out[group["group"]] = {"mean_distance": group["distance"]["mean"],
+                               "distance_difference": d["difference"] if d else None,
+                               "distance_ci95_low": d["ci95"][0] if d else None,
+                               "distance_ci95_high": d["ci95"][1] if d else None,
+                               "distance_basis": d["basis"] if d else None,
+                               "wilcoxon_p": d["paired"]["wilcoxon_p"] if d and d["paired"] else None}
+    return out
+
+
 COLUMNS = [Column("group", "group"), Column("runs", "runs"), Column("episodes", "episodes"),
            Column("success [95 %]", "success"), Column("per run", "run_rates"),
            Column("sd over runs", "run_std", "{:.2f}"), Column("random", "random"),
@@ -88,6 +148,12 @@ def verdicts(report: dict) -> list[str]:
             note += f"; paired over the {c['paired']['n_pairs']} shared episodes only: {c['paired']['difference']:+.2f}"
         lines.append(f"{c['group']} minus {c['reference']}: {c['difference']:+.3f} "
                      f"[{c['ci95'][0]:+.3f}, {c['ci95'][1]:+.3f}] ({c['basis']}), the interval {said}{note}")
+        d = c["distance"]
+        if d:
+            said = "excludes 0" if d["distinguishable"] else "includes 0: not told apart by these episodes"
+            lines.append(f"{c['group']} minus {c['reference']}, mean distance: {d['difference']:+.4f} "
+                         f"[{d['ci95'][0]:+.4f}, {d['ci95'][1]:+.4f}] ({d['basis']}; negative: closer to the goal), "
+                         f"the interval {said}")
     return lines
 
 
@@ -130,13 +196,26 @@ def main(argv: list[str]) -> None:
     protocol = ", ".join(f"{k}={v}" for k, v in report["protocol"].items())
     head = (f"# Comparison of {len(rows)} group(s)\n\n{protocol}. Success rates pooled over each group's "
             f"episodes; differences from the first group.\n\n")
-    print(head + markdown_table(COLUMNS, rows))
+    distances = distance_rows(report)
+    csv_keys = CSV_KEYS
+    if distances:  # the chamfer envs' headline, below the success table
+        key = report["groups"][0]["distance"]["key"]
+        head += markdown_table(COLUMNS, rows) + (f"\nMean final {key} (lower is better), pooled the same way; "
+                                                 f"differences from the first group.\n\n")
+        csv_keys = CSV_KEYS + DISTANCE_CSV_KEYS
+        fields = distance_csv_fields(report)
+        rows = [{**row, **distance, **fields[group["group"]]}
+                for row, distance, group in zip(rows, distances, report["groups"])]
+        columns = DISTANCE_COLUMNS
+    else:
+        columns = COLUMNS
+    print(head + markdown_table(columns, rows))
     for line in verdicts(report):
         print(line)
     if out is not None:
         out.mkdir(parents=True, exist_ok=True)
         mark_owned(out, KIND)
-        paths = write_tables(out, "comparison", head, COLUMNS, rows, CSV_KEYS,
+        paths = write_tables(out, "comparison", head, columns, rows, csv_keys,
                              meta={"groups": report["groups"], "comparisons": report["comparisons"],
                                    "protocol": report["protocol"]})
         log.info("written: %s", ", ".join(str(p) for p in paths.values()))

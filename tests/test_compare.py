@@ -13,19 +13,26 @@ PROTOCOL = {"env": "pusht", "metric": "success", "goal_source": "replay",
             "sizes": {"eval_budget_env_steps": 50, "goal_offset": 25}}
 
 
-def write_results(path, success, keys=None, random=None, do_nothing=0.0, oracle=None, **fields):
-    """A results.json with one row per episode, as recipes/dinowm.py writes it."""
+def write_results(path, success, keys=None, random=None, do_nothing=0.0, oracle=None, distances=None, **fields):
+    """A results.json with one row per episode, as recipes/dinowm.py writes it; with ``distances``
+    (per planner episode) a chamfer env's (its random and oracle rows 0.5 and 0.01 from their goals)."""
     rows = [{"episode": i, "source_episode": 7, "start_row": 100 + i, "success": bool(s), "pos_dist": 1.0}
             for i, s in enumerate(success)]
     if keys is not None:
         for row, key in zip(rows, keys):
             row["episode_key"] = key
+    chamfer = {}
+    if distances is not None:
+        for row, d in zip(rows, distances):
+            row["chamfer_dist"] = float(d)
+        chamfer = {"metric": "chamfer", "do_nothing_chamfer_distance": 0.6}
+    extra = lambda d: {"chamfer_dist": d} if distances is not None else {}  # noqa: E731
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(json.dumps({**PROTOCOL, "episodes": rows, "n_episodes": len(rows),
-                                "random_episodes": [{"success": bool(s)} for s in (random or [])],
-                                "oracle_episodes": [{"success": bool(s)} for s in (oracle or [])],
+                                "random_episodes": [{"success": bool(s), **extra(0.5)} for s in (random or [])],
+                                "oracle_episodes": [{"success": bool(s), **extra(0.01)} for s in (oracle or [])],
                                 "start_summary": {"success_rate": do_nothing}, "seed": 0, "eval_seed": 1000,
-                                "planner": "cem", **fields}))
+                                "planner": "cem", **chamfer, **fields}))
     return path
 
 
@@ -131,6 +138,61 @@ def test_bad_results_files_are_refused_by_name(tmp_path, content, said):
     assert str(path) in str(err.value)
     with pytest.raises(ResultsFileError, match="no such results file"):
         load_run(tmp_path / "missing")
+
+
+def test_chamfer_runs_compare_mean_distances_paired_by_episode(tmp_path):
+    """Granular/rope (metric chamfer): the mean final distance per group, and the paired difference
+    over the shared episodes (t interval of the differences, Wilcoxon), which tells apart a small
+    shift that the spread of the episodes' own difficulty hides from Welch's interval."""
+    from scipy.stats import ttest_rel, wilcoxon
+
+    rng = np.random.default_rng(0)
+    difficulty = rng.uniform(0.05, 0.5, 40)  # the episodes differ far more than the planners do
+    ref = difficulty + rng.normal(0, 0.005, 40)
+    other = difficulty - 0.02 + rng.normal(0, 0.005, 40)  # every episode about 0.02 closer
+    a = write_results(tmp_path / "a.json", ref < 0.2, keys("k", 40), distances=ref, random=[False] * 4, oracle=[True])
+    b = write_results(tmp_path / "b.json", other < 0.2, keys("k", 40), distances=other, random=[False] * 4)
+    report = compare_groups({"a": [a], "b": [b]})
+    group = report["groups"][0]["distance"]
+    assert group["key"] == "chamfer_dist" and group["n"] == 40 and group["mean"] == pytest.approx(ref.mean())
+    assert group["ci95"][0] < ref.mean() < group["ci95"][1] and group["run_means"] == [pytest.approx(ref.mean())]
+    assert group["random"] == {"mean": 0.5, "n": 4} and group["oracle"] == {"mean": 0.01, "n": 1}
+    assert group["do_nothing"] == {"mean": pytest.approx(0.6), "n": 40}
+    d = report["comparisons"][0]["distance"]
+    assert d["basis"] == "paired" and d["paired"]["n_pairs"] == 40 and d["paired"]["other_lower"] == 40
+    assert d["difference"] == pytest.approx((other - ref).mean())
+    t = ttest_rel(other, ref).confidence_interval()
+    assert d["ci95"] == pytest.approx([t.low, t.high])
+    assert d["paired"]["wilcoxon_p"] == pytest.approx(wilcoxon(other - ref).pvalue)
+    assert d["distinguishable"] and d["ci95"][1] < 0 < d["unpaired_ci95"][1]  # told apart only when paired
+    # a success-only file has no distance figures, and a chamfer file without its distances is refused
+    assert compare_groups({"s": [write_results(tmp_path / "s.json", [True], ["k"])]})["groups"][0]["distance"] is None
+    broken = json.loads(a.read_text())
+    del broken["episodes"][3]["chamfer_dist"]
+    (tmp_path / "broken.json").write_text(json.dumps(broken))
+    with pytest.raises(ResultsFileError, match=r"'episodes'\[3\] has no number 'chamfer_dist'") as err:
+        load_run(tmp_path / "broken.json")
+    assert str(tmp_path / "broken.json") in str(err.value)
+
+
+def test_chamfer_runs_on_other_episodes_compare_by_welch_and_the_recipe_shows_both_tables(tmp_path, capsys):
+    from scipy.stats import ttest_ind
+
+    rng = np.random.default_rng(1)
+    ref, other = rng.uniform(0.1, 0.3, 30), rng.uniform(0.1, 0.3, 25)
+    a = write_results(tmp_path / "a" / "results.json", ref < 0.2, keys("s0-", 30), distances=ref)
+    b = write_results(tmp_path / "b" / "results.json", other < 0.2, keys("s1-", 25), distances=other)
+    d = compare_groups({"a": [a], "b": [b]})["comparisons"][0]["distance"]
+    welch = ttest_ind(other, ref, equal_var=False).confidence_interval()
+    assert d["basis"] == "unpaired" and d["paired"] is None and d["ci95"] == pytest.approx([welch.low, welch.high])
+
+    load_recipe("compare_results").main([str(tmp_path / "a"), str(tmp_path / "b"), "--out", str(tmp_path / "cmp")])
+    printed = capsys.readouterr().out
+    assert "| success [95 %] |" in printed and "| mean distance [95 %] |" in printed
+    assert "mean distance: " in printed and "(unpaired; negative: closer to the goal)" in printed
+    header = (tmp_path / "cmp" / "comparison.csv").read_text().splitlines()[0].split(",")
+    assert header[-6:] == ["mean_distance", "distance_difference", "distance_ci95_low", "distance_ci95_high",
+                           "distance_basis", "wilcoxon_p"] and "success_rate" in header
 
 
 def test_the_published_paired_interval_is_narrower_than_treating_the_runs_as_independent():

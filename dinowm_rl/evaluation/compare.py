@@ -13,6 +13,12 @@ oracle rows pooled the same way. Each group is then compared with the reference 
   the only comparison between runs on other episodes (another ``eval.seed``, or a training seed
   with its own dataset, whose ``eval.seed`` draws other states under the same indices).
 
+For the chamfer envs (``metric: chamfer``: granular, rope), whose headline is the mean final
+chamfer distance (lower is better), each group also gets that mean with its t interval, per run
+and for the reference rows, and each comparison the difference of means: paired over the shared
+episodes (the t interval of the per-episode differences and the Wilcoxon signed-rank test), else
+Welch's interval.
+
 Pooled intervals treat every episode as independent. Runs of other training seeds vary more than
 that (PushT quick: 0.52 to 0.62 over three seeds), so read the runs' spread beside the interval.
 The intervals and the test are in :mod:`dinowm_rl.evaluation.stats`.
@@ -27,10 +33,13 @@ from pathlib import Path
 import numpy as np
 
 from dinowm_rl.errors import DinoWMError
-from dinowm_rl.evaluation.stats import mcnemar_exact_p, newcombe_interval, paired_difference_interval, wilson_interval
+from dinowm_rl.evaluation.stats import (mcnemar_exact_p, mean_interval, newcombe_interval, paired_difference_interval,
+                                       welch_interval, wilcoxon_signed_rank_p, wilson_interval)
 
 #: what must agree between every compared run: other values would compare other tasks
 PROTOCOL_KEYS = ("env", "metric", "goal_source", "sizes.eval_budget_env_steps", "sizes.goal_offset")
+#: the per-episode distance a metric reports (rows' key), where it reports one
+DISTANCE_OF_METRIC = {"chamfer": "chamfer_dist"}
 
 
 class ResultsFileError(DinoWMError, ValueError):
@@ -48,6 +57,12 @@ class RunResults:
     random: list[bool]  # empty: eval.random_baseline=false
     oracle: list[bool]  # the oracle's episodes (the first oracle_n_episodes)
     do_nothing: tuple[int, int] | None  # (successes, episodes) of the start states
+    #: the chamfer envs' per-episode final distances (planner, random, oracle rows) and the start
+    #: states' mean over their count; empty and None for a success-only metric
+    distances: list[float] = field(default_factory=list)
+    random_distances: list[float] = field(default_factory=list)
+    oracle_distances: list[float] = field(default_factory=list)
+    do_nothing_distance: tuple[float, int] | None = None
 
     def get(self, dotted: str):
         value = self.fields
@@ -65,6 +80,15 @@ def _outcomes(path: Path, rows, name: str) -> list[bool]:
         raise ResultsFileError(f"{path}: '{name}' is not a list of episode rows with 'success'; "
                                f"is it a results.json written by recipes/dinowm.py?")
     return [bool(r["success"]) for r in rows]
+
+
+def _distances(path: Path, rows, name: str, key: str) -> list[float]:
+    values = [r.get(key) for r in rows]
+    bad = next((i for i, v in enumerate(values) if isinstance(v, bool) or not isinstance(v, (int, float)) or v != v), None)
+    if bad is not None:
+        raise ResultsFileError(f"{path}: '{name}'[{bad}] has no number '{key}' (got {values[bad]!r}), which its "
+                               f"metric reports per episode; is it a results.json written by recipes/dinowm.py?")
+    return [float(v) for v in values]
 
 
 def load_run(path: str | Path) -> RunResults:
@@ -88,9 +112,18 @@ def load_run(path: str | Path) -> RunResults:
     n = fields.get("n_episodes") or len(success)
     rate = start.get("success_rate", fields.get("do_nothing_success_rate"))
     do_nothing = (round(rate * n), n) if isinstance(rate, (int, float)) and rate == rate else None
-    return RunResults(path, fields, [r.get("episode_key") for r in fields["episodes"]], success,
-                      _outcomes(path, fields.get("random_episodes") or [], "random_episodes"),
-                      _outcomes(path, fields.get("oracle_episodes") or [], "oracle_episodes"), do_nothing)
+    run = RunResults(path, fields, [r.get("episode_key") for r in fields["episodes"]], success,
+                     _outcomes(path, fields.get("random_episodes") or [], "random_episodes"),
+                     _outcomes(path, fields.get("oracle_episodes") or [], "oracle_episodes"), do_nothing)
+    key = DISTANCE_OF_METRIC.get(fields.get("metric"))
+    if key is not None:
+        run.distances = _distances(path, fields["episodes"], "episodes", key)
+        run.random_distances = _distances(path, fields.get("random_episodes") or [], "random_episodes", key)
+        run.oracle_distances = _distances(path, fields.get("oracle_episodes") or [], "oracle_episodes", key)
+        mean = fields.get(f"do_nothing_{fields['metric']}_distance")
+        if isinstance(mean, (int, float)) and mean == mean:
+            run.do_nothing_distance = (float(mean), n)
+    return run
 
 
 def check_protocol(runs: list[RunResults]) -> None:
@@ -107,6 +140,10 @@ def check_protocol(runs: list[RunResults]) -> None:
 def _rate(successes: int, n: int) -> dict:
     return {"successes": successes, "n": n, "rate": successes / n if n else None,
             "ci95": list(wilson_interval(successes, n)) if n else None}
+
+
+def _mean(values: list[float]) -> dict:
+    return {"mean": float(np.mean(values)) if values else None, "n": len(values)}
 
 
 def _pooled(outcomes: list[list[bool]]) -> dict:
@@ -136,6 +173,22 @@ class GroupSummary:
             "random": _pooled([r.random for r in self.runs]),
             "do_nothing": _rate(sum(s for s, _ in nothing), sum(n for _, n in nothing)),
             "oracle": _pooled([r.oracle for r in self.runs]),
+            "distance": self._distance() if self.runs[0].distances else None,
+        }
+
+    def _distance(self) -> dict:
+        """The mean final distance (chamfer envs) pooled over the runs, with its t interval."""
+        values = [d for r in self.runs for d in r.distances]
+        means = [float(np.mean(r.distances)) for r in self.runs]
+        nothing = [r.do_nothing_distance for r in self.runs if r.do_nothing_distance]
+        return {
+            "key": DISTANCE_OF_METRIC[self.runs[0].get("metric")], "n": len(values), "mean": float(np.mean(values)),
+            "ci95": list(mean_interval(values)), "run_means": means,
+            "run_std": float(np.std(means, ddof=1)) if len(means) > 1 else None,
+            "random": _mean([d for r in self.runs for d in r.random_distances]),
+            "oracle": _mean([d for r in self.runs for d in r.oracle_distances]),
+            "do_nothing": ({"mean": sum(m * n for m, n in nothing) / sum(n for _, n in nothing),
+                            "n": sum(n for _, n in nothing)} if nothing else {"mean": None, "n": 0}),
         }
 
 
@@ -167,14 +220,14 @@ def paired_summary(pairs: list[tuple[bool, bool]]) -> dict:
             "mcnemar_p": mcnemar_exact_p(other_only, reference_only)}
 
 
-def paired_outcomes(reference: GroupSummary, other: GroupSummary) -> tuple[list[tuple[bool, bool]], str | None]:
-    """The two groups' outcomes over their shared episodes (:func:`pair_by_key`, files in the order
-    given), and why there are none if so."""
+def paired_outcomes(reference: GroupSummary, other: GroupSummary, values: str = "success") -> tuple[list[tuple], str | None]:
+    """The two groups' per-episode ``values`` (``success`` or ``distances``) over their shared
+    episodes (:func:`pair_by_key`, files in the order given), and why there are none if so."""
     for run in reference.runs + other.runs:
         if any(k is None for k in run.keys):
             return [], (f"{run.path} has no episode keys (written before results recorded them); re-run it "
                         f"with stages=[evaluate] to pair it")
-    outcomes = [[row for run in group.runs for row in zip(run.keys, run.success)] for group in (reference, other)]
+    outcomes = [[row for run in group.runs for row in zip(run.keys, getattr(run, values))] for group in (reference, other)]
     pairs = pair_by_key(*outcomes)
     return pairs, None if pairs else "no shared episodes (other eval.seed or another dataset's episodes)"
 
@@ -193,6 +246,33 @@ def compare(reference: GroupSummary, other: GroupSummary) -> dict:
         out["paired"] = paired_summary(pairs)
     out["paired_note"] = why_not
     complete = pairs and len(pairs) == a["n"] == b["n"]
+    out["basis"] = "paired" if complete else "unpaired"
+    ci = out["paired"]["ci95"] if complete else out["unpaired_ci95"]
+    out["ci95"] = ci
+    out["distinguishable"] = bool(ci[0] > 0 or ci[1] < 0)
+    out["distance"] = compare_distances(reference, other) if a["distance"] and b["distance"] else None
+    return out
+
+
+def paired_distance_summary(pairs: list[tuple[float, float]]) -> dict:
+    """``other`` minus ``reference`` over paired episodes: the mean difference with the t interval
+    of the per-episode differences, the Wilcoxon signed-rank p-value, and where each was lower."""
+    d = np.array([o - r for r, o in pairs])
+    return {"n_pairs": len(pairs), "difference": float(d.mean()), "ci95": list(mean_interval(d)),
+            "wilcoxon_p": wilcoxon_signed_rank_p(d), "other_lower": int((d < 0).sum()),
+            "reference_lower": int((d > 0).sum()), "ties": int((d == 0).sum())}
+
+
+def compare_distances(reference: GroupSummary, other: GroupSummary) -> dict:
+    """The mean final distance of ``other`` minus ``reference`` (negative: ``other`` ends closer):
+    paired where every episode of both groups is, else Welch's interval over all episodes."""
+    a = [d for r in reference.runs for d in r.distances]
+    b = [d for r in other.runs for d in r.distances]
+    out = {"difference": float(np.mean(b) - np.mean(a)), "unpaired_ci95": list(welch_interval(b, a)), "paired": None}
+    pairs, _ = paired_outcomes(reference, other, "distances")
+    if pairs:
+        out["paired"] = paired_distance_summary(pairs)
+    complete = pairs and len(pairs) == len(a) == len(b)
     out["basis"] = "paired" if complete else "unpaired"
     ci = out["paired"]["ci95"] if complete else out["unpaired_ci95"]
     out["ci95"] = ci
