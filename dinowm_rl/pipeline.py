@@ -46,8 +46,9 @@ TRAIN_OUTPUTS = ("losses.png",)
 
 
 # -- checks before any work ---------------------------------------------------------------------
-def preflight(cfg: RunConfig) -> None:
-    """Every check that needs no data: names, options, folders, checkpoints. Raises user errors."""
+def check_choices(cfg: RunConfig) -> None:
+    """The registry names and their options (env, encoder, model, decoder, planner, eval mode): the
+    checks that read neither folders nor checkpoints, so any recipe can run them first."""
     env_cls = ENVS.get(cfg.env.name)
     check_entry_options("env", env_cls.__init__, cfg.env_options, skip=("self", "render_size", "seed"))
     check_entry_options("env.eval_options", env_cls.__init__, cfg.env.eval_options, skip=("self", "render_size", "seed"))
@@ -86,6 +87,11 @@ def preflight(cfg: RunConfig) -> None:
             f"plan; planner={cfg.planner['name']} returns only the first action (torchrl's CEMPlanner). Use "
             f"planner=cem_plan (the same CEM, keeping its plan)."
         )
+
+
+def preflight(cfg: RunConfig) -> None:
+    """Every check that needs no data: names, options, folders, checkpoints. Raises user errors."""
+    check_choices(cfg)
     # Folders: every read-only check first, so that a refused run creates nothing.
     out, data_dir = Path(cfg.out_dir), Path(cfg.data.dir)
     check_replaceable(out, RUN_KIND, "out_dir", ignore=HYDRA_FILES)

@@ -67,6 +67,7 @@ def run(cfg: DictConfig) -> dict:
     if settings.train.ensemble > 1:  # its rows read one model's latents and cost
         raise ConfigError(f"config key 'train.ensemble'={settings.train.ensemble}: diagnose.py diagnoses one world "
                           f"model; pass train.ensemble=1 to diagnose member 0")
+    pipeline.check_choices(settings)  # a wrong name or option is named before a missing checkpoint
     ckpt = pipeline.checkpoint_path(settings)
     if not ckpt.is_file():
         raise CheckpointError(f"{ckpt}: no trained world model to diagnose; train it first with "

@@ -10,6 +10,7 @@ from torchrl.envs import SerialEnv
 from torchrl.envs.utils import check_env_specs
 
 from dinowm_rl.envs import make_env
+from dinowm_rl.errors import ConfigError
 from dinowm_rl.evaluation.closed_loop import MPCController
 from dinowm_rl.evaluation.diagnosis import cost_agreement, prior_candidates, rank_correlation, true_frame_agreement
 from dinowm_rl.model_env import GoalDistanceReward
@@ -204,6 +205,13 @@ def test_diagnose_without_a_checkpoint_says_how_to_train(tmp_path):
 
     with pytest.raises(CheckpointError, match="train it first"):
         load_recipe("diagnose").run(tiny_config(tmp_path, "env=point"))
+
+
+@pytest.mark.parametrize("override, message", [("env.name=nope", "nope"), ("+env.nope=1", "env.nope"),
+                                               ("+planner.nope=1", "planner.nope")])
+def test_diagnose_names_a_bad_choice_before_the_missing_checkpoint(tmp_path, override, message):
+    with pytest.raises(ConfigError, match=message):
+        load_recipe("diagnose").run(tiny_config(tmp_path, "env=point", override))
 
 
 def test_planner_oracle_plans_in_the_simulator_and_says_so(tmp_path):
