@@ -12,7 +12,9 @@ observation and of the goal).
 Rows: the paper's open-loop "CEM" and "GD" and its "MPC" (CEM replanning after every token),
 then iCEM, MPPI and GD with MPC, then random actions, doing nothing, and the oracle (CEM in the
 real simulator, which uses simulator state: an upper bound, not a result of the method).
-Each planner's sizes are set here, at about the search budget of the configured CEM. Every planner
+Each planner's sizes are set here, at about the search budget of the configured CEM; its own
+options are its defaults and, as with ``planner=NAME``, those that
+``planner_env_preset/<planner>_<env>_<preset>.yaml`` sets where one exists. Every planner
 row also gives its success minus the MPC CEM row's over the same episodes, paired by episode
 (Newcombe's interval and McNemar's exact p, as ``recipes/compare_results.py``).
 """
@@ -50,20 +52,32 @@ from dinowm_rl.evaluation.tables import Column, write_tables  # noqa: E402
 log = logging.getLogger("planner_comparison")
 
 
-def rows(cem: dict) -> list[tuple[str, str, dict]]:
-    """(row label, eval.mode, planner group) at about the configured CEM's search budget."""
+def rows(cem: dict, env: str = "", preset: str = "") -> list[tuple[str, str, dict]]:
+    """(row label, eval.mode, planner group) at about the configured CEM's search budget, each
+    planner with the options ``planner=NAME`` gets on this ``env`` at this ``preset``
+    (:func:`tuned_options`); other options are the planner's defaults."""
     defaults = {"horizon": 5, "num_candidates": 300, "top_k": 30, "optim_steps": 30}
     h, n, k, it = (cem.get(key, value) for key, value in defaults.items())
     sizes = dict(horizon=h, num_candidates=n, top_k=k, optim_steps=it)
     gd = dict(name="gd", horizon=h, restarts=max(2, n // 8), optim_steps=max(2, it * 2))  # ~n*it/4 rollouts + backward
-    return [
+    table = [
         ("CEM (open loop)", "open_loop", dict(name="cem_plan", **sizes)),
         ("GD (open loop)", "open_loop", gd),
         ("MPC (torchrl CEM)", "mpc", dict(name="cem", **sizes)),
         ("iCEM (MPC)", "mpc", dict(name="icem", **sizes)),
-        ("MPPI (MPC)", "mpc", dict(name="mppi", horizon=h, num_candidates=n, optim_steps=it)),
+        ("MPPI (MPC)", "mpc", dict(name="mppi", **sizes)),  # top_k: weights CEM's elites, as planner=mppi at a preset
         ("GD (MPC)", "mpc", gd),
     ]
+    return [(label, mode, {**planner, **tuned_options(planner["name"], env, preset)}) for label, mode, planner in table]
+
+
+def tuned_options(planner: str, env: str, preset: str) -> dict:
+    """The options ``planner_env_preset/<planner>_<env>_<preset>.yaml`` sets (what ``planner=NAME``
+    gets there on top of its yaml), or none: the comparison's rows plan as the recipe would."""
+    path = Path(CONF) / "planner_env_preset" / f"{planner}_{env}_{preset}.yaml"
+    if not (env and preset and path.is_file()):
+        return {}
+    return dict(OmegaConf.to_container(OmegaConf.load(path)).get("planner", {}))
 
 
 def run(cfg: DictConfig) -> list[dict]:
@@ -80,7 +94,7 @@ def run(cfg: DictConfig) -> list[dict]:
     ev, fs = settings.eval, settings.env.frameskip
     batches = -(-ev.n_episodes // ev.parallel)  # planner calls plan `parallel` episodes at once
     table = []
-    for label, mode, planner in rows(pipeline.planner_options(settings)):
+    for label, mode, planner in rows(pipeline.planner_options(settings), settings.env.name, settings.preset.name):
         baselines = planner["name"] == "cem"  # random, do nothing and oracle once, beside the MPC row
         row_eval = dataclasses.replace(ev, mode=mode, video_episodes=0, random_baseline=baselines, oracle=baselines)
         row = dataclasses.replace(settings, planner=planner, eval=row_eval, stages=["evaluate"])

@@ -165,3 +165,34 @@ def test_a_planner_key_overrides_the_chosen_planner_and_a_search_key_every_plann
 def test_bad_search_sizes_are_refused_by_key(override, said):
     with pytest.raises(ConfigError, match=said):
         validate_config(_preset("quick", override))
+
+
+def test_a_planner_env_preset_file_sets_one_planners_options_on_one_env_at_one_preset():
+    """planner_env_preset/icem_pusht_quick.yaml: iCEM's tuned options at PushT quick only; the
+    command line still wins, and other planners, envs and presets keep their defaults."""
+    icem = _preset("quick", "env=pusht", "planner=icem")
+    assert (icem.planner.population_decay, icem.planner.warm_start) == (1.0, False)
+    for other in (_preset("quick", "env=point", "planner=icem"), _preset("medium", "env=pusht", "planner=icem")):
+        assert (other.planner.population_decay, other.planner.warm_start) == (0.8, True)
+    assert _preset("quick", "env=pusht", "planner=icem", "planner.warm_start=true").planner.warm_start is True
+    mppi = _preset("quick", "env=pusht", "planner=mppi")
+    assert (mppi.planner.temperature, mppi.planner.update_std, mppi.planner.top_k) == (1.0, True, 10)
+    assert "population_decay" not in _preset("quick", "env=pusht").planner  # planner=cem: nothing added
+
+
+def test_every_planner_env_preset_file_names_a_planner_an_env_and_a_preset_and_its_keys_apply():
+    from dinowm_rl.pipeline import planner_config_of
+    from omegaconf import OmegaConf
+
+    names = {group: [p.stem for p in (CONF / group).glob("*.yaml")] for group in ("planner", "env", "preset")}
+    files = sorted((CONF / "planner_env_preset").glob("*.yaml"))
+    assert len(files) >= 2
+    for path in files:
+        matches = [(p, e, s) for p in names["planner"] for e in names["env"] for s in names["preset"]
+                   if f"{p}_{e}_{s}" == path.stem]
+        assert len(matches) == 1, f"{path.name}: not <planner>_<env>_<preset>.yaml of existing groups"
+        planner, env, preset = matches[0]
+        cfg = _preset(preset, f"env={env}", f"planner={planner}")
+        planner_config_of(validate_config(cfg))  # every key is an option of that planner
+        for key, value in OmegaConf.load(path).planner.items():
+            assert cfg.planner[key] == value, (path.name, key)

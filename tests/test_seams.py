@@ -107,6 +107,17 @@ def test_a_config_error_per_group_names_its_key(tmp_path, override, key):
     assert not (tmp_path / "data").exists()  # nothing was generated before the check
 
 
+def test_planner_comparison_rows_plan_with_the_options_planner_name_gets_on_that_env_and_preset():
+    rows = load_recipe("planner_comparison").rows
+    sizes = {"horizon": 3, "num_candidates": 96, "top_k": 10, "optim_steps": 5}
+    pusht = {label: planner for label, _, planner in rows(sizes, "pusht", "quick")}
+    point = {label: planner for label, _, planner in rows(sizes, "point", "quick")}
+    assert pusht["iCEM (MPC)"]["population_decay"] == 1.0 and pusht["iCEM (MPC)"]["warm_start"] is False
+    assert pusht["MPPI (MPC)"]["temperature"] == 1.0 and pusht["MPPI (MPC)"]["top_k"] == 10
+    assert "population_decay" not in point["iCEM (MPC)"] and "temperature" not in point["MPPI (MPC)"]
+    assert pusht["MPC (torchrl CEM)"] == point["MPC (torchrl CEM)"] == {"name": "cem", **sizes}
+
+
 def test_planner_comparison_recipe_writes_the_table(tmp_path):
     """recipes/planner_comparison.py: every row on the same episodes, Markdown + CSV written."""
     table = load_recipe("planner_comparison").run(tiny_config(tmp_path, "env=point", "eval.n_episodes=2"))

@@ -1,6 +1,6 @@
 # DINO-WM on a goal-reaching env: generate data -> encode -> train -> plan.
 # Groups: env, encoder, model, planner, decoder, preset (scale). `preset` comes last and overrides the others;
-# then its per-model, per-env and per-(model, env) files, each over the one before.
+# then its per-model, per-env, per-(model, env) and per-(planner, env) files, each over the one before.
 # Every field is declared once, with its type and range, in dinowm_rl/config.py (RunConfig).
 defaults:
   - dinowm_schema        # the typed schema (dinowm_rl.config.RunSchema), registered in Hydra's ConfigStore
@@ -14,6 +14,7 @@ defaults:
   - optional model_preset: ${model}_${preset}   # per-model sizes of a preset (model_preset/<model>_<preset>.yaml)
   - optional env_preset: ${env}_${preset}   # per-env sizes of a preset (env_preset/<env>_<preset>.yaml), if any
   - optional model_env_preset: ${model}_${env}_${preset}   # one model on one env at a preset (model_env_preset/<model>_<env>_<preset>.yaml), if any
+  - optional planner_env_preset: ${planner}_${env}_${preset}   # one planner's own options on one env at a preset (planner_env_preset/<planner>_<env>_<preset>.yaml), if any
 
 seed: 0              # data, split, init and batch order flow from it (evaluation has its own eval.seed)
 device: auto         # auto | cpu | cuda | cuda:N
