@@ -314,7 +314,9 @@ def test_worker_processes_free_their_pymunk_space_at_exit_before_module_teardown
     hooks = []
     monkeypatch.setattr(atexit, "register", hooks.append)  # capture, so this process's exit is untouched
     gc.collect()
-    before = sum(isinstance(o, pymunk.Space) for o in gc.get_objects())
+    # type(), not isinstance(): isinstance reads __class__, which warns on torch's deprecated reduce_op
+    spaces = lambda: sum(type(o) is pymunk.Space for o in gc.get_objects())  # noqa: E731
+    before = spaces()
     if worker == "rollout":
         monkeypatch.setattr(rollouts, "_WORKER_ENV", None)
         rollouts._start_worker(partial(make_env, "pusht", render_size=16))
@@ -323,12 +325,12 @@ def test_worker_processes_free_their_pymunk_space_at_exit_before_module_teardown
         monkeypatch.setattr(dataset, "_WORKER_COLLECTOR", None)
         dataset._init_worker(dataset.DatasetSpec(env="pusht", n_episodes=1, steps=2, seed=0, render_size=16))
         dataset._collect_in_worker(0)
-    assert sum(isinstance(o, pymunk.Space) for o in gc.get_objects()) > before  # the worker's env holds one
+    assert spaces() > before  # the worker's env holds one
     assert len(hooks) == 1, "the worker initializer registers one exit hook"
     gc.disable()  # only the hook's own collection may free the space
     try:
         hooks[0]()
-        assert sum(isinstance(o, pymunk.Space) for o in gc.get_objects()) == before
+        assert spaces() == before
     finally:
         gc.enable()
 
