@@ -77,7 +77,10 @@ def worker_context() -> multiprocessing.context.BaseContext:
 
     Each worker is forked from a server process that imported :data:`WORKER_PRELOAD` once and did
     nothing else, so a worker starts in milliseconds, where a spawned one imports torch, tensordict
-    and TorchRL again (10-15 s of CPU each on a 2-core machine) and re-imports the calling script.
+    and TorchRL again (10-15 s of CPU each on a 2-core machine). With either method a worker runs
+    the calling script's top level once more, as ``__mp_main__`` (Python's rule; its ``__main__``
+    block does not run); torch, TorchRL and this library are loaded already, so that costs only
+    the script's other imports.
     The server has run no torch op, opened no OpenGL/EGL context and holds no thread pool, so a
     worker inherits none of them, as with ``spawn`` (forking the calling process itself would
     inherit them, which is unsafe). The server starts on the first pool and serves every later one
@@ -100,7 +103,7 @@ def worker_context() -> multiprocessing.context.BaseContext:
     if method == "spawn" or "forkserver" not in multiprocessing.get_all_start_methods():  # Windows: spawn
         return multiprocessing.get_context("spawn")
     context = multiprocessing.get_context("forkserver")
-    context.set_forkserver_preload(list(WORKER_PRELOAD))  # without __main__: the calling script is not re-run
+    context.set_forkserver_preload(list(WORKER_PRELOAD))  # not __main__: the server itself never runs the script
     return context
 
 

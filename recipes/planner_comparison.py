@@ -52,7 +52,7 @@ from dinowm_rl.evaluation.tables import Column, write_tables  # noqa: E402
 log = logging.getLogger("planner_comparison")
 
 
-def rows(cem: dict, env: str = "", preset: str = "") -> list[tuple[str, str, dict]]:
+def rows(cem: dict, env: str, preset: str) -> list[tuple[str, str, dict]]:
     """(row label, eval.mode, planner group) at about the configured CEM's search budget, each
     planner with the options ``planner=NAME`` gets on this ``env`` at this ``preset``
     (:func:`tuned_options`); other options are the planner's defaults."""
@@ -75,9 +75,7 @@ def tuned_options(planner: str, env: str, preset: str) -> dict:
     """The options ``planner_env_preset/<planner>_<env>_<preset>.yaml`` sets (what ``planner=NAME``
     gets there on top of its yaml), or none: the comparison's rows plan as the recipe would."""
     path = Path(CONF) / "planner_env_preset" / f"{planner}_{env}_{preset}.yaml"
-    if not (env and preset and path.is_file()):
-        return {}
-    return dict(OmegaConf.to_container(OmegaConf.load(path)).get("planner", {}))
+    return dict(OmegaConf.to_container(OmegaConf.load(path)).get("planner", {})) if path.is_file() else {}
 
 
 def run(cfg: DictConfig) -> list[dict]:

@@ -245,13 +245,18 @@ def compare(reference: GroupSummary, other: GroupSummary) -> dict:
     if pairs:
         out["paired"] = paired_summary(pairs)
     out["paired_note"] = why_not
-    complete = pairs and len(pairs) == a["n"] == b["n"]
+    _verdict(out, complete=bool(pairs) and len(pairs) == a["n"] == b["n"])
+    out["distance"] = compare_distances(reference, other) if a["distance"] and b["distance"] else None
+    return out
+
+
+def _verdict(out: dict, complete: bool) -> None:
+    """Set ``out``'s ``basis`` (``paired`` when every episode of both groups is paired), the
+    ``ci95`` of that basis and whether it excludes 0 (``distinguishable``)."""
     out["basis"] = "paired" if complete else "unpaired"
     ci = out["paired"]["ci95"] if complete else out["unpaired_ci95"]
     out["ci95"] = ci
     out["distinguishable"] = bool(ci[0] > 0 or ci[1] < 0)
-    out["distance"] = compare_distances(reference, other) if a["distance"] and b["distance"] else None
-    return out
 
 
 def paired_distance_summary(pairs: list[tuple[float, float]]) -> dict:
@@ -272,11 +277,7 @@ def compare_distances(reference: GroupSummary, other: GroupSummary) -> dict:
     pairs, _ = paired_outcomes(reference, other, "distances")
     if pairs:
         out["paired"] = paired_distance_summary(pairs)
-    complete = pairs and len(pairs) == len(a) == len(b)
-    out["basis"] = "paired" if complete else "unpaired"
-    ci = out["paired"]["ci95"] if complete else out["unpaired_ci95"]
-    out["ci95"] = ci
-    out["distinguishable"] = bool(ci[0] > 0 or ci[1] < 0)
+    _verdict(out, complete=bool(pairs) and len(pairs) == len(a) == len(b))
     return out
 
 
