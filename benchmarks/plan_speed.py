@@ -19,6 +19,7 @@ CPU, read before the reference run; torch.cuda.max_memory_allocated on CUDA).
     python benchmarks/plan_speed.py --precision bf16 --reference-style
     python benchmarks/plan_speed.py --planner icem        # any registered planner
     python benchmarks/plan_speed.py --episodes 50         # peak memory of 50 episodes x 64 candidates
+    python benchmarks/plan_speed.py --episodes 50 --max-batch 640  # ... at most 640 rows per predictor call
     DINOWM_DEFAULT_MALLOC=1 python benchmarks/plan_speed.py   # glibc's default allocator settings
     python benchmarks/plan_speed.py --resolution 196 --samples 300 --iterations 30 --device cuda  # paper plan
 """
@@ -157,6 +158,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--horizon", type=int, default=5)
     p.add_argument("--episodes", type=int, default=1, help="episodes planned together in one batch")
     p.add_argument("--precision", choices=["fp32", "bf16"], default="fp32")
+    p.add_argument("--max-batch", type=int, default=0,
+                   help="episodes x candidates per predictor call (eval.max_batch; 0: no cap)")
     p.add_argument("--reference-style", action="store_true",
                    help="also plan with the authors' costs (fp32) and report speedup_vs_reference_style")
     p.add_argument("--device", default="cpu")
@@ -184,7 +187,7 @@ def main(argv: list[str] | None = None) -> dict:
                            dim_head=args.dim_head, mlp_dim=args.mlp_dim)
     model = DinoWorldModel(cfg).to(device).eval()
     low, high = -3 * torch.ones(10), 3 * torch.ones(10)
-    env = DinoWMEnv(model, low, high, precision=args.precision, device=device)
+    env = DinoWMEnv(model, low, high, precision=args.precision, device=device, max_batch=args.max_batch)
     env.transition.share_prefix = not args.no_shared_prefix
     options = planner_options(args.planner, args.samples, args.iterations, args.horizon, args.top_k,
                               dict(parse_option(o) for o in args.option))

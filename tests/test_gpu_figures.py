@@ -34,7 +34,7 @@ def test_every_benchmark_step_parses_with_its_script_s_own_parser(tmp_path, smok
         if script in PARSERS:
             PARSERS[script]().parse_args(step.argv[2:])  # exits (SystemExit) on an unknown or malformed flag
             checked += 1
-    assert checked == 8
+    assert checked == 9
 
 
 def test_paper_steps_are_the_paper_sizes_in_bf16_on_the_device(tmp_path):
@@ -53,6 +53,8 @@ def test_paper_steps_are_the_paper_sizes_in_bf16_on_the_device(tmp_path):
     assert anchor.reference_style and (anchor.resolution, anchor.samples, anchor.iterations) == (112, 64, 2)
     memory = plan_speed.build_parser().parse_args(s["plan_memory_50"].argv[2:])
     assert (memory.episodes, memory.samples) == (50, 64)
+    capped = plan_speed.build_parser().parse_args(s["plan_memory_50_capped"].argv[2:])
+    assert (capped.episodes, capped.samples, capped.planner, capped.max_batch) == (50, 64, "cem_plan", 640)
 
 
 @pytest.mark.parametrize("smoke", [False, True])

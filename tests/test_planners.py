@@ -1,15 +1,22 @@
 """The planner seam: SequencePlanner (plans, first actions, warm starts), our CEM, planner configs."""
 import doctest
 import importlib
+import weakref
 
 import pytest
 import torch
 from tensordict import TensorDict
+from tensordict.nn import TensorDictModule
+from torch import nn
+from torchrl.data import Composite, Unbounded
 from torchrl.modules import CEMPlanner
 
 from dinowm_rl.errors import ConfigError, UnknownNameError
+from dinowm_rl import DinoWMEnv, DinoWorldModel, WorldModelConfig
 from dinowm_rl.planners import (PLANNERS, CEMConfig, PlanCEMConfig, PlanCEMPlanner, SequencePlanner, make_planner,
                                 planner_config)
+from dinowm_rl.planners.base import rollout_returns
+from dinowm_rl.planning_env import PlanningEnvBase
 from toy_planning import TargetEnv, cost, states, target
 
 
@@ -40,6 +47,84 @@ def test_sequence_planner_plans_and_acts_like_a_torchrl_planner():
     # score: the summed model reward of each candidate sequence, here minus its cost
     torch.testing.assert_close(planner.score(states(3), planner.last_plan[:, None])[:, 0],
                                -cost(planner.last_plan, states(3)))
+
+
+class EndsAt(nn.Module):
+    """A clock that is ``done`` from the step where it reaches each row's ``end``; it remembers the
+    clocks it made (weakly) and, at every step, how many of them were still alive."""
+
+    def __init__(self):
+        super().__init__()
+        self.made, self.most_alive = [], 0
+
+    def forward(self, t, end, action):
+        self.most_alive = max(self.most_alive, sum(ref() is not None for ref in self.made))
+        new_t = t + 1
+        self.made.append(weakref.ref(new_t))
+        done = new_t >= end
+        return new_t, -(action - target(t)).pow(2).sum(-1, keepdim=True), done, done.clone()
+
+
+class EndingEnv(PlanningEnvBase):
+    def __init__(self):
+        super().__init__(TensorDictModule(EndsAt(), ["t", "end", "action"], ["t", "reward", "done", "terminated"]),
+                         batch_size=torch.Size([]))
+        self.observation_spec = Composite(t=Unbounded((1,)), end=Unbounded((1,)), shape=())
+        self.action_spec = TargetEnv().action_spec
+        self.reward_spec = Unbounded((1,))
+
+
+def rollout_reference(env, state, actions):
+    """The returns as TorchRL's CEMPlanner computes them: ``env.rollout`` of every candidate, then
+    the rewards after each one's first ``done`` masked."""
+    from torchrl.modules.planners.common import _mask_post_done_reward, _planning_done_keys
+
+    batch, n = state.batch_size, actions.shape[len(state.batch_size)]
+    steps = iter(range(actions.shape[len(batch) + 1]))
+    rollout = env.rollout(actions.shape[len(batch) + 1], policy=lambda td: td.set("action", actions[..., next(steps), :]),
+                          auto_reset=False, tensordict=state.unsqueeze(-1).expand(*batch, n).clone(),
+                          break_when_any_done=False)
+    rewards = _mask_post_done_reward(rollout, ("next", "reward"), _planning_done_keys(env), time_dim=len(batch) + 1)
+    return rewards.sum(len(batch) + 1).reshape(*batch, n)
+
+
+def test_rollout_returns_are_env_rollouts_returns_and_ignore_rewards_after_done():
+    torch.manual_seed(0)
+    env = EndingEnv()
+    state = TensorDict({"t": torch.zeros(3, 1), "end": torch.tensor([[2.0], [4.0], [9.0]])}, [3])
+    actions = torch.rand(3, 5, 4, 2) * 4 - 2  # (B, N, T, A)
+    returns = rollout_returns(env, state, actions)
+    assert torch.equal(returns, rollout_reference(env, state, actions))
+    # row 0 is done at its 2nd step, row 1 at its 4th (the last), row 2 never: each counts its rewards up to there
+    per_step = -(actions - target(torch.arange(4.0).view(1, 1, 4, 1))).pow(2).sum(-1)  # (B, N, T)
+    for row, counted in enumerate((2, 4, 4)):
+        torch.testing.assert_close(returns[row], per_step[row, :, :counted].sum(-1))
+
+
+@pytest.mark.parametrize("observed", [1, 3])  # a history still filling, a full one (the window shifts)
+def test_rollout_returns_match_env_rollout_on_the_world_model_bit_for_bit(observed):
+    torch.manual_seed(0)
+    cfg = WorldModelConfig(emb_dim=8, num_patches=4, history=3, depth=2, heads=2, dim_head=4, mlp_dim=16, action_dim=4)
+    env = DinoWMEnv(DinoWorldModel(cfg).eval(), -torch.ones(4), torch.ones(4))
+    state = env.make_state(torch.randn(2, observed, 4, 8), torch.randn(2, observed, cfg.proprio_dim),
+                           torch.rand(2, observed - 1, 4), torch.randn(2, 4, 8), torch.randn(2, cfg.proprio_dim))
+    actions = torch.rand(2, 6, 5, 4) * 2 - 1
+    with torch.no_grad():
+        assert torch.equal(rollout_returns(env, state, actions), rollout_reference(env, state, actions))
+
+
+def test_rollout_returns_keep_one_state_alive_where_env_rollout_keeps_every_steps():
+    """What bounds planning memory: TorchRL's rollout stacks the T steps' states (CEMPlanner's
+    copies); our planners' scoring keeps only the current one while the next is computed."""
+    env = EndingEnv()
+    state = TensorDict({"t": torch.zeros(2, 1), "end": torch.full((2, 1), 99.0)}, [2])
+    actions = torch.zeros(2, 3, 6, 2)
+    rollout_returns(env, state, actions)
+    assert env.world_model.module.most_alive == 1
+    counter = env.world_model.module
+    counter.made, counter.most_alive = [], 0
+    rollout_reference(env, state, actions)
+    assert counter.most_alive == 5  # what the test above would see with env.rollout: one per earlier step
 
 
 def test_plan_actions_returns_the_first_k_actions_of_the_plan():

@@ -13,10 +13,10 @@ import torch
 from tensordict import NestedKey, TensorDictBase
 from torchrl.modules import MPCPlannerBase
 
-try:  # private in torchrl 0.15: ignore rewards after a candidate's first ``done``, as TorchRL's CEM does
-    from torchrl.modules.planners.common import _mask_post_done_reward, _planning_done_keys
-except ImportError:  # pragma: no cover - older/newer torchrl: the rewards are used as they are
-    _mask_post_done_reward = _planning_done_keys = None
+try:  # private in torchrl 0.15: which done keys end a candidate's scoring, as in TorchRL's planners
+    from torchrl.modules.planners.common import _planning_done_keys
+except ImportError:  # pragma: no cover - older/newer torchrl: every key ending in "done"
+    _planning_done_keys = None
 
 
 class SequencePlanner(MPCPlannerBase):
@@ -134,7 +134,14 @@ def rollout_returns(env, state: TensorDictBase, actions: torch.Tensor,
                     reward_key: NestedKey = ("next", "reward")) -> torch.Tensor:
     """Summed reward ``(*B, N)`` of candidate sequences ``actions`` ``(*B, N, T, A)`` rolled out
     in ``env`` from ``state`` ``(*B,)`` (one copy per candidate), as a planner scores them;
-    rewards after a candidate's ``done`` are ignored, as in TorchRL's planners.
+    rewards after a candidate's first ``done`` are ignored, as in TorchRL's planners.
+
+    The steps are those of ``env.rollout`` (``step_and_maybe_reset``, the last one ``step``), but
+    only the current state is kept: ``env.rollout`` (and so TorchRL's ``CEMPlanner``) stacks the
+    ``T`` steps' states, ``2 T`` copies of every candidate's latent history. Here memory is one
+    state per candidate plus the step's own working set (bounded by ``DinoWMEnv``'s
+    ``max_batch``); the rewards and dones, ``(*B, N, T, 1)``, are stacked and reduced as
+    ``env.rollout``'s would be, so the returns are the same, bit for bit.
 
     Examples:
         >>> from dinowm_rl import DinoWMEnv, DinoWorldModel, WorldModelConfig
@@ -144,26 +151,34 @@ def rollout_returns(env, state: TensorDictBase, actions: torch.Tensor,
         torch.Size([2, 5])
     """
     batch, n = state.batch_size, actions.shape[len(state.batch_size)]
-    start = state.unsqueeze(-1).expand(*batch, n).clone()  # (*B, N): one copy per candidate
-    rollout = env.rollout(
-        max_steps=actions.shape[len(batch) + 1], policy=_Replay(actions, env.action_key), auto_reset=False,
-        tensordict=start, break_when_any_done=False,
-    )
-    time_dim = len(batch) + 1
-    if _mask_post_done_reward is not None:
-        rewards = _mask_post_done_reward(rollout, reward_key, _planning_done_keys(env), time_dim=time_dim)
-    else:  # pragma: no cover
-        rewards = rollout.get(reward_key)
-    return rewards.sum(dim=time_dim).reshape(*batch, n)
+    steps, time_dim = actions.shape[len(batch) + 1], len(batch) + 1
+    current = state.unsqueeze(-1).expand(*batch, n).clone()  # (*B, N): one copy per candidate
+    done_keys = planning_done_keys(env)
+    rewards, dones = [], []
+    for t in range(steps):
+        current.set(env.action_key, actions[..., t, :])
+        if t == steps - 1:
+            stepped = env.step(current)
+        else:
+            stepped, current = env.step_and_maybe_reset(current)
+        step_reward = stepped.get(reward_key)  # (*B, N, 1)
+        rewards.append(step_reward)
+        flags = [stepped.get(key).expand_as(step_reward) for key in done_keys]
+        if flags:
+            dones.append(torch.stack(flags).any(0))
+        del stepped  # the step's input state: only ``current`` lives on
+    reward = torch.stack(rewards, time_dim)  # (*B, N, T, 1)
+    if dones:
+        done = torch.stack(dones, time_dim).long()
+        reward = torch.where(done.cumsum(time_dim) > done, torch.zeros_like(reward), reward)
+    return reward.sum(dim=time_dim).reshape(*batch, n)
 
 
-class _Replay:
-    """A rollout policy feeding precomputed actions ``(..., T, A)``, one step per call."""
-
-    def __init__(self, actions: torch.Tensor, action_key: NestedKey = "action"):
-        self.actions, self.action_key, self.t = actions, action_key, 0
-
-    def __call__(self, tensordict: TensorDictBase) -> TensorDictBase:
-        tensordict.set(self.action_key, self.actions[..., self.t, :])
-        self.t += 1
-        return tensordict
+def planning_done_keys(env) -> list[NestedKey]:
+    """The ``("next", ...)`` done keys that end a candidate's scoring, as TorchRL's planners pick
+    them (an ancestor ``done`` group over its descendants); every ``done`` key where that private
+    helper is missing."""
+    if _planning_done_keys is not None:
+        return list(_planning_done_keys(env))
+    return [("next", *((key,) if isinstance(key, str) else key)) for key in env.done_keys  # pragma: no cover
+            if (key if isinstance(key, str) else key[-1]) == "done"]
