@@ -175,7 +175,10 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> dict:
-    args = build_parser().parse_args(argv)
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if args.max_batch < 0:
+        parser.error(f"--max-batch must be >= 0 (0: no cap), got {args.max_batch}")
     if args.threads:
         torch.set_num_threads(args.threads)
     device = torch.device(args.device)

@@ -4,6 +4,7 @@ import importlib.util
 import json
 from pathlib import Path
 
+import pytest
 import torch
 
 from dinowm_rl import DinoWMEnv, DinoWorldModel, WorldModelConfig
@@ -36,6 +37,16 @@ def test_plan_speed_prints_json(capsys):
         assert out[key] > 0, key
     assert out["speedup_vs_reference_style"] > 0
     assert out["reference_style"]["flops_per_plan"] > out["flops_per_plan"]  # it does strictly more work
+
+
+def test_plan_speed_takes_a_max_batch_and_refuses_a_negative_one(capsys):
+    module = load("plan_speed")
+    module.main(TINY + ["--planner", "cem_plan", "--episodes", "2", "--max-batch", "4", "--no-forward"])
+    out = last_json(capsys)
+    assert out["config"]["max_batch"] == 4 and out["seconds_per_plan"] > 0
+    with pytest.raises(SystemExit):
+        module.main(TINY + ["--max-batch", "-1"])
+    assert "--max-batch must be >= 0" in capsys.readouterr().err
 
 
 def test_plan_quality_prints_json(capsys):
