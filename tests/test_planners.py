@@ -11,8 +11,8 @@ from torch import nn
 from torchrl.data import Composite, Unbounded
 from torchrl.modules import CEMPlanner
 
-from dinowm_rl.errors import ConfigError, UnknownNameError
 from dinowm_rl import DinoWMEnv, DinoWorldModel, WorldModelConfig
+from dinowm_rl.errors import ConfigError, UnknownNameError
 from dinowm_rl.planners import (PLANNERS, CEMConfig, PlanCEMConfig, PlanCEMPlanner, SequencePlanner, make_planner,
                                 planner_config)
 from dinowm_rl.planners.base import rollout_returns
@@ -117,14 +117,14 @@ def test_rollout_returns_keep_one_state_alive_where_env_rollout_keeps_every_step
     """What bounds planning memory: TorchRL's rollout stacks the T steps' states (CEMPlanner's
     copies); our planners' scoring keeps only the current one while the next is computed."""
     env = EndingEnv()
+    counter = env.world_model.module  # EndsAt: counts the states it made that are still alive
     state = TensorDict({"t": torch.zeros(2, 1), "end": torch.full((2, 1), 99.0)}, [2])
     actions = torch.zeros(2, 3, 6, 2)
     rollout_returns(env, state, actions)
-    assert env.world_model.module.most_alive == 1
-    counter = env.world_model.module
+    assert counter.most_alive == 1  # only the current state
     counter.made, counter.most_alive = [], 0
     rollout_reference(env, state, actions)
-    assert counter.most_alive == 5  # what the test above would see with env.rollout: one per earlier step
+    assert counter.most_alive == 5  # env.rollout: every earlier step's state, 5 when the 6th is computed
 
 
 def test_plan_actions_returns_the_first_k_actions_of_the_plan():
