@@ -128,6 +128,7 @@ def build_steps(device: str, smoke: bool, work: Path) -> list[Step]:
               if smoke else ["--encoders", "dinov2_vits14,dinov2_vitb14,resnet18", "--frames", "256", "--batch", "64",
                              "--bf16"])
     recipe = [py, str(ROOT / "recipes" / "dinowm.py")]
+    memory_50 = [*plan_sizes(False, smoke), *bf16, "--episodes", "3" if smoke else "50", "--no-forward"]
     torchrun = [py, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node=1", str(ROOT / "recipes" / "dinowm.py")]
     return [
         Step("environment", "versions and the GPU", [py, "-c", ENVIRONMENT], 60),
@@ -152,10 +153,9 @@ def build_steps(device: str, smoke: bool, work: Path) -> list[Step]:
              bench("plan_speed.py", *plan_sizes(True, smoke), "--repeats", "1", *bf16, "--reference-style", "--no-forward",
                    *dev), 300),
         Step("plan_memory_50", "planners issue: peak memory of 50 episodes x 64 candidates in one batch",
-             bench("plan_speed.py", *plan_sizes(False, smoke), *bf16, "--episodes", "3" if smoke else "50", "--no-forward", *dev), 150),
+             bench("plan_speed.py", *memory_50, *dev), 150),
         Step("plan_memory_50_capped", "planners issue: plan_memory_50 with cem_plan and eval.max_batch 640 (memory bounded)",
-             bench("plan_speed.py", *plan_sizes(False, smoke), *bf16, "--episodes", "3" if smoke else "50", "--no-forward",
-                   "--planner", "cem_plan", "--max-batch", "8" if smoke else "640", *dev), 150),
+             bench("plan_speed.py", *memory_50, "--planner", "cem_plan", "--max-batch", "8" if smoke else "640", *dev), 150),
     ]
 
 

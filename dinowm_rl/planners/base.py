@@ -15,7 +15,7 @@ from torchrl.modules import MPCPlannerBase
 
 try:  # private in torchrl 0.15: which done keys end a candidate's scoring, as in TorchRL's planners
     from torchrl.modules.planners.common import _planning_done_keys
-except ImportError:  # pragma: no cover - older/newer torchrl: every key ending in "done"
+except ImportError:  # pragma: no cover - older/newer torchrl: the rewards are used as they are
     _planning_done_keys = None
 
 
@@ -153,7 +153,7 @@ def rollout_returns(env, state: TensorDictBase, actions: torch.Tensor,
     batch, n = state.batch_size, actions.shape[len(state.batch_size)]
     steps, time_dim = actions.shape[len(batch) + 1], len(batch) + 1
     current = state.unsqueeze(-1).expand(*batch, n).clone()  # (*B, N): one copy per candidate
-    done_keys = planning_done_keys(env)
+    done_keys = list(_planning_done_keys(env)) if _planning_done_keys is not None else []
     rewards, dones = [], []
     for t in range(steps):
         current.set(env.action_key, actions[..., t, :])
@@ -173,12 +173,3 @@ def rollout_returns(env, state: TensorDictBase, actions: torch.Tensor,
         reward = torch.where(done.cumsum(time_dim) > done, torch.zeros_like(reward), reward)
     return reward.sum(dim=time_dim).reshape(*batch, n)
 
-
-def planning_done_keys(env) -> list[NestedKey]:
-    """The ``("next", ...)`` done keys that end a candidate's scoring, as TorchRL's planners pick
-    them (an ancestor ``done`` group over its descendants); every ``done`` key where that private
-    helper is missing."""
-    if _planning_done_keys is not None:
-        return list(_planning_done_keys(env))
-    return [("next", *((key,) if isinstance(key, str) else key)) for key in env.done_keys  # pragma: no cover
-            if (key if isinstance(key, str) else key[-1]) == "done"]
