@@ -218,8 +218,8 @@ def test_mppi_stays_finite_with_huge_returns(scale):
     """Rewards of -1e6 * cost (or +1e6 * cost, the wrong sign) overflow a naive exp(returns / T)."""
     torch.manual_seed(0)
     state = states(3, t=1.0)
-    for update_std in (False, True):
-        planner = mppi(ToyEnv(scale=scale), temperature=1.0, update_std=update_std)
+    for update_std, temperature_scale in [(False, "reward"), (True, "reward"), (True, "spread")]:
+        planner = mppi(ToyEnv(scale=scale), temperature=1.0, update_std=update_std, temperature_scale=temperature_scale)
         plan = planner.plan(state)
         assert torch.isfinite(plan).all() and plan.abs().max() <= 1
     if scale > 0:  # the sign a planner maximises: the weights become the argmax, still a search
@@ -235,6 +235,38 @@ def test_mppi_weights_are_a_stable_softmax():
     all_bad = mppi_weights(torch.full((2, 4), math.nan), temperature=0.1)
     torch.testing.assert_close(all_bad, torch.full((2, 4), 0.25))
     torch.testing.assert_close(mppi_weights(torch.tensor([5.0, 1.0, 3.0]), 1e-3, top_k=1), torch.tensor([1.0, 0, 0]))
+
+
+def test_spread_temperature_makes_mppi_weights_scale_free():
+    """``relative``: shifting or scaling the returns leaves the weights as they are, and the worst
+    weighted return gets exp(-1 / temperature) of the best one's weight."""
+    returns = torch.tensor([[0.3, -1.2, 0.0, -0.4], [5.0, 5.0, 5.0, 5.0]], dtype=torch.float64)
+    weights = mppi_weights(returns, temperature=0.5, relative=True)
+    for a, b in [(1e-6, 0.0), (1e6, -3e6), (1.0, 1e4)]:
+        torch.testing.assert_close(mppi_weights(a * returns + b, temperature=0.5, relative=True), weights)
+    returns, weights = returns.float(), weights.float()
+    assert weights[0, 1] / weights[0, 0] == pytest.approx(math.exp(-1 / 0.5), rel=1e-5)
+    torch.testing.assert_close(weights[1], torch.full((4,), 0.25))  # no spread: uniform
+    top2 = mppi_weights(returns[0], temperature=1.0, top_k=2, relative=True)  # spread of the weighted two
+    torch.testing.assert_close(top2, torch.tensor([math.e, 0.0, 1.0, 0.0]) / (1 + math.e))  # 0.3, 0.0
+    for bad in ([math.nan, -math.inf, math.inf], [math.nan] * 3, [3e38, -3e38, 0.0]):
+        assert torch.isfinite(mppi_weights(torch.tensor(bad), temperature=0.1, relative=True)).all()
+    # in reward units the same returns scaled by 1e-6 give near-uniform weights
+    assert mppi_weights(1e-6 * returns[0], temperature=0.5).std() < 1e-5 < weights[0].std()
+
+
+def test_mppi_with_a_spread_temperature_plans_the_same_at_any_reward_scale():
+    """With costs 1e-6 of the toy's, reward-unit MPPI averages its samples blindly and stalls;
+    the spread temperature plans as on the unscaled toy and reaches its optimum."""
+    state = TensorDict({"t": torch.tensor([[0.0], [2.5]])}, [2])
+    plans = {}
+    for scale_mode, scale in [("spread", 1.0), ("spread", 1e-6), ("reward", 1e-6)]:
+        planner = mppi(ToyEnv(scale=scale), temperature=0.1, temperature_scale=scale_mode, update_std=True,
+                       generator=torch.Generator().manual_seed(0))
+        plans[scale_mode, scale] = planner.plan(state)
+    torch.testing.assert_close(plans["spread", 1e-6], plans["spread", 1.0], atol=1e-4, rtol=0)
+    assert (cost(plans["spread", 1e-6], state) < 0.01 * random_cost(state)).all()
+    assert (cost(plans["reward", 1e-6], state) > 10 * cost(plans["spread", 1e-6], state)).all()
 
 
 @pytest.mark.parametrize("make, reaches_bound", [
@@ -292,6 +324,7 @@ def test_colored_noise_has_unit_variance_and_a_falling_spectrum():
         ("mppi", {"top_k": 0}, r"'planner\.top_k' must be null or in \[1, planner\.num_candidates=300\], got 0"),
         ("mppi", {"top_k": 2.5}, r"'planner\.top_k' must be"),
         ("mppi", {"update_std": 1}, r"'planner\.update_std' must be true or false"),
+        ("mppi", {"temperature_scale": "relative"}, r"'planner\.temperature_scale' must be one of"),
         ("mppi", {"keep_elites": 0.3}, r"unknown option planner\.keep_elites for planner=mppi"),
     ],
 )

@@ -5,8 +5,11 @@ action spec, scores them in the model env and moves the mean to their average we
 ``softmax(returns / temperature)`` (Williams et al. 2017). The weights are computed stably: the
 best return is subtracted before exponentiating, non-finite returns get weight zero, and a row
 whose returns are all unusable falls back to uniform weights, so returns of any size (1e6 and
-more) give finite plans. ``temperature`` is in reward units: small values approach the argmax,
-large ones the plain average. Optionally (``update_std``) the std is refitted as the weighted
+more) give finite plans. With ``temperature_scale="reward"`` the temperature is in reward units:
+small values approach the argmax, large ones the plain average. With ``"spread"`` it is a fraction
+of each row's spread of weighted returns (best minus worst of the samples that get weight), so the
+weights do not change when the rewards are shifted or scaled: the worst weighted sample gets
+``exp(-1 / temperature)`` of the best one's weight, however small the costs have become. Optionally (``update_std``) the std is refitted as the weighted
 std, clamped below by ``min_std``; ``top_k`` restricts the weights to the best samples (1 is
 the argmax, which needs no std of its own).
 
@@ -21,17 +24,21 @@ from dataclasses import dataclass, field
 import torch
 from tensordict import NestedKey, TensorDictBase
 
-from dinowm_rl.config import POSITIVE, Checked
+from dinowm_rl.config import POSITIVE, Checked, one_of
 from dinowm_rl.errors import ConfigError
 from dinowm_rl.planners.base import SequencePlanner
 from dinowm_rl.planners.registry import PlannerEntry
 
 
-def mppi_weights(returns: torch.Tensor, temperature: float, dim: int = -1, top_k: int | None = None) -> torch.Tensor:
+def mppi_weights(returns: torch.Tensor, temperature: float, dim: int = -1, top_k: int | None = None,
+                 relative: bool = False) -> torch.Tensor:
     """``softmax(returns / temperature)`` along ``dim``, finite for any input.
 
     NaN returns and ``-inf`` get weight 0, ``+inf`` counts as the largest finite value, only the
     ``top_k`` best returns (if given) get weight; a slice with no usable return is uniform.
+    ``relative``: the temperature multiplies each slice's spread (best minus worst of the returns
+    that get weight), so shifting or scaling the returns leaves the weights as they are; a slice
+    whose weighted returns are all equal is uniform over them.
 
     Examples:
         >>> mppi_weights(torch.tensor([1e6, 1e6 - 1.0, -1e6]), temperature=1.0)
@@ -40,6 +47,8 @@ def mppi_weights(returns: torch.Tensor, temperature: float, dim: int = -1, top_k
         tensor([0., 1., 0.])
         >>> mppi_weights(torch.tensor([3.0, 2.0, 1.0]), temperature=1e9, top_k=2)
         tensor([0.5000, 0.5000, 0.0000])
+        >>> mppi_weights(torch.tensor([3e-6, 2e-6, 1e-6]), temperature=1.0, relative=True)
+        tensor([0.5065, 0.3072, 0.1863])
     """
     big = torch.finfo(returns.dtype).max
     usable = ~torch.isnan(returns) & (returns > -torch.inf)
@@ -48,7 +57,12 @@ def mppi_weights(returns: torch.Tensor, temperature: float, dim: int = -1, top_k
         kth = r.topk(top_k, dim=dim).values.narrow(dim, top_k - 1, 1)
         r = torch.where(r >= kth, r, -torch.inf)
     best = r.amax(dim=dim, keepdim=True)
-    logits = (r - torch.where(torch.isfinite(best), best, 0.0)) / temperature  # <= 0 where usable
+    scale = temperature
+    if relative:  # temperature x (best - worst weighted return), finite and > 0
+        worst = torch.where(r > -torch.inf, r, torch.inf).amin(dim=dim, keepdim=True)
+        spread = torch.nan_to_num(best - worst, nan=1.0, posinf=big, neginf=1.0)
+        scale = temperature * spread.clamp_min(torch.finfo(returns.dtype).tiny)
+    logits = (r - torch.where(torch.isfinite(best), best, 0.0)) / scale  # <= 0 where usable
     weights = torch.softmax(logits, dim=dim)
     bad = ~torch.isfinite(weights).all(dim=dim, keepdim=True)  # no usable return in the slice
     return torch.where(bad, torch.full_like(weights, 1.0 / r.shape[dim]), weights)
@@ -62,7 +76,9 @@ class MPPIPlanner(SequencePlanner):
         planning_horizon: actions per plan.
         optim_steps: MPPI iterations per plan.
         num_candidates: sequences sampled per iteration.
-        temperature: softmax temperature of the returns (reward units), > 0.
+        temperature: softmax temperature of the returns, > 0 (reward units, or a fraction of the
+            weighted returns' spread with ``temperature_scale="spread"``).
+        temperature_scale: ``"reward"`` or ``"spread"`` (see the module docstring).
         noise_std: std of the sampling noise (the initial std with ``update_std``).
         update_std: refit the std to the weighted samples after each iteration.
         min_std: lower bound of the refitted std.
@@ -87,6 +103,7 @@ class MPPIPlanner(SequencePlanner):
         optim_steps: int,
         num_candidates: int,
         temperature: float = 0.1,
+        temperature_scale: str = "reward",
         noise_std: float = 1.0,
         update_std: bool = False,
         min_std: float = 0.01,
@@ -99,9 +116,12 @@ class MPPIPlanner(SequencePlanner):
         super().__init__(env, planning_horizon, warm_start=warm_start, reward_key=reward_key, action_key=action_key)
         if not temperature > 0:
             raise ValueError(f"temperature must be > 0, got {temperature}")
+        if temperature_scale not in ("reward", "spread"):
+            raise ValueError(f"temperature_scale must be 'reward' or 'spread', got {temperature_scale!r}")
         if top_k is not None and not 1 <= top_k <= num_candidates:
             raise ValueError(f"top_k must be None or in [1, num_candidates={num_candidates}], got {top_k}")
         self.optim_steps, self.num_candidates, self.temperature = optim_steps, num_candidates, temperature
+        self.temperature_scale = temperature_scale
         self.noise_std, self.update_std, self.min_std, self.top_k = noise_std, update_std, min_std, top_k
         self.generator = generator
 
@@ -114,7 +134,8 @@ class MPPIPlanner(SequencePlanner):
         for _ in range(self.optim_steps):
             noise = torch.randn(shape, generator=self.generator, device=mean.device, dtype=mean.dtype)
             actions = self.action_spec.project(mean + std * noise)  # (*B, N, T, A)
-            weights = mppi_weights(self.score(state, actions), self.temperature, dim=k_dim, top_k=self.top_k)
+            weights = mppi_weights(self.score(state, actions), self.temperature, dim=k_dim, top_k=self.top_k,
+                                   relative=self.temperature_scale == "spread")
             weights = weights[..., None, None]  # (*B, N, 1, 1)
             mean = (weights * actions).sum(dim=k_dim, keepdim=True)
             if self.update_std:
@@ -140,7 +161,8 @@ class MPPIConfig(Checked):
     horizon: int = field(default=5, metadata=POSITIVE)  # action tokens per plan
     num_candidates: int = field(default=300, metadata=POSITIVE)  # samples per iteration
     optim_steps: int = field(default=30, metadata=POSITIVE)  # MPPI iterations per plan
-    temperature: float = field(default=0.1, metadata=POSITIVE)  # softmax temperature, in reward units
+    temperature: float = field(default=0.1, metadata=POSITIVE)  # softmax temperature (units: temperature_scale)
+    temperature_scale: str = field(default="reward", metadata=one_of("reward", "spread"))  # reward units, or x the weighted returns' spread
     noise_std: float = field(default=1.0, metadata=POSITIVE)  # sampling std (initial std with update_std)
     update_std: bool = False  # refit the std to the weighted samples each iteration
     min_std: float = field(default=0.01, metadata=POSITIVE)  # lower bound of the refitted std
@@ -156,6 +178,7 @@ class MPPIConfig(Checked):
 def build(env, c: MPPIConfig) -> MPPIPlanner:
     """``planner=mppi`` for ``env``."""
     return MPPIPlanner(env, c.horizon, c.optim_steps, c.num_candidates, temperature=c.temperature,
+                       temperature_scale=c.temperature_scale,
                        noise_std=c.noise_std, update_std=c.update_std, min_std=c.min_std, top_k=c.top_k,
                        warm_start=c.warm_start)
 

@@ -4,7 +4,8 @@ name: mppi
 horizon: ${oc.select:preset.search.horizon,5}          # action tokens per plan
 num_candidates: ${oc.select:preset.search.num_candidates,300} # samples per iteration
 optim_steps: ${oc.select:preset.search.optim_steps,30}     # MPPI iterations per plan
-temperature: 0.1    # softmax temperature in reward units: small -> argmax, large -> plain average
+temperature: 0.1    # softmax temperature: small -> argmax, large -> plain average
+temperature_scale: reward  # reward: temperature in reward units; spread: a fraction of the weighted returns' spread (best - worst), scale-free
 noise_std: 1.0      # sampling std (normalised action units); the initial one with update_std
 update_std: false   # refit the std to the weighted samples after each iteration
 min_std: 0.01       # lower bound of the refitted std
