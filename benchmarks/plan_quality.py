@@ -43,8 +43,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from dinowm_rl import DinoWMEnv, DinoWorldModel, WorldModelConfig  # noqa: E402
 from dinowm_rl.model_env import latent_goal_distance  # noqa: E402
 from dinowm_rl.planners import make_planner  # noqa: E402
+from dinowm_rl.planners.registry import planner_config  # noqa: E402
 from dinowm_rl.runtime import malloc_tuned  # noqa: E402
-from plan_speed import count_flops, planner_options  # noqa: E402  (also registers the CPU attention FLOPs)
+from plan_speed import count_flops, parse_option, planner_options  # noqa: E402  (also registers the CPU attention FLOPs)
 
 DEFAULTS = {"num_patches": 16, "depth": 2, "heads": 4, "dim_head": 64, "mlp_dim": 512}
 
@@ -186,6 +187,9 @@ def build_parser():
     p.add_argument("--states", type=int, default=4, help="planning states (planned together as one batch)")
     p.add_argument("--samples", type=int, default=64, help="candidates per iteration")
     p.add_argument("--gd-restarts", type=int, default=8, help="restarts of gd (its default)")
+    p.add_argument("--option", action="append", default=[], metavar="PLANNER.KEY=VALUE",
+                   help="extra option (JSON value) of one planner, e.g. --option mppi.temperature_scale=spread; "
+                        "repeatable (the CEM anchor takes none)")
     p.add_argument("--top-k", type=int, default=None, help="default: samples // 10, at least 2")
     p.add_argument("--horizon", type=int, default=5)
     p.add_argument("--anchor-iterations", type=int, default=2, help="CEM iterations of the anchor target")
@@ -207,6 +211,18 @@ def main(argv: list[str] | None = None) -> dict:
     args = build_parser().parse_args(argv)
     if args.threads:
         torch.set_num_threads(args.threads)
+    planners = [n.strip() for n in args.planners.split(",") if n.strip()]
+    extra = {}
+    for text in args.option:
+        key, value = parse_option(text)
+        name, dot, field = key.partition(".")
+        if not dot or not field or name not in planners:
+            sys.exit(f"plan_quality: --option {text!r} must read PLANNER.KEY=VALUE with PLANNER one of --planners "
+                     f"({', '.join(planners)})")
+        extra.setdefault(name, {})[field] = value
+    for name, opts in extra.items():  # a misspelt key or a bad value fails here, before any planning
+        planner_config(name, planner_options(name, args.samples, 1, args.horizon, args.top_k, opts))
+
     device = torch.device(args.device)
     torch.manual_seed(args.seed)
     generator = torch.Generator().manual_seed(args.seed)
@@ -214,19 +230,18 @@ def main(argv: list[str] | None = None) -> dict:
     state, known = with_reachable_goals(env, state, args.horizon, generator)
     top_k = args.top_k or max(2, args.samples // 10)
     budgets = sorted({int(b) for b in args.budgets.split(",")})
-    planners = [n.strip() for n in args.planners.split(",") if n.strip()]
 
-    def options(name, iterations):
+    def options(name, iterations, anchor=False):
         samples = args.gd_restarts if name == "gd" else args.samples
-        return planner_options(name, samples, iterations, args.horizon, args.top_k)
+        return planner_options(name, samples, iterations, args.horizon, args.top_k, None if anchor else extra.get(name))
 
-    anchor = run_one(env, state, "cem", options("cem", args.anchor_iterations), args.seed, top_k, device)
+    anchor = run_one(env, state, "cem", options("cem", args.anchor_iterations, anchor=True), args.seed, top_k, device)
     print(json.dumps({"anchor": anchor}), flush=True)
     runs, summary = [], {}
     for name in planners:
         rows = []
         for b in budgets:
-            row = anchor if name == "cem" and b == args.anchor_iterations else \
+            row = anchor if name == "cem" and b == args.anchor_iterations and "cem" not in extra else \
                 run_one(env, state, name, options(name, b), args.seed, top_k, device)
             rows.append(row)
             print(json.dumps(row), flush=True)
@@ -241,7 +256,7 @@ def main(argv: list[str] | None = None) -> dict:
         }
     defaults = not args.checkpoint and all(getattr(args, k) == v for k, v in DEFAULTS.items())
     result = {
-        "config": {**vars(args), "top_k": top_k, "model": cfg.to_dict(), "cpu_feasible_default": defaults,
+        "config": {**vars(args), "top_k": top_k, "planner_options": extra, "model": cfg.to_dict(), "cpu_feasible_default": defaults,
                    "anchor_predictor": (cfg.num_patches, cfg.depth, cfg.heads, cfg.dim_head, cfg.mlp_dim) == (64, 6, 16, 64, 2048),
                    "states_source": "checkpoint" if args.checkpoint else "random-weight model, random start latents",
                    "goals": "reached by known action sequences through the model (a zero-cost plan exists)",

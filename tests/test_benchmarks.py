@@ -8,6 +8,7 @@ import pytest
 import torch
 
 from dinowm_rl import DinoWMEnv, DinoWorldModel, WorldModelConfig
+from dinowm_rl.errors import ConfigError
 
 BENCHMARKS = Path(__file__).resolve().parents[1] / "benchmarks"
 
@@ -59,6 +60,23 @@ def test_plan_quality_prints_json(capsys):
     for entry in out["planners"].values():
         assert {"seconds_to_match_cem", "speedup_at_equal_cost"} <= set(entry)
     assert out["planners"]["cem"]["speedup_at_equal_cost"] is not None  # cem matches its own anchor cost
+
+
+def test_plan_quality_passes_options_to_one_planner(capsys):
+    tiny = ["--budgets", "2", "--states", "2", "--samples", "8", "--horizon", "2", "--emb-dim", "8",
+            "--num-patches", "4", "--depth", "1", "--heads", "2", "--dim-head", "4", "--mlp-dim", "16"]
+    module = load("plan_quality")
+    module.main(tiny + ["--planners", "mppi"])
+    plain = last_json(capsys)
+    module.main(tiny + ["--planners", "mppi", "--option", "mppi.temperature_scale=spread", "--option", "mppi.update_std=true"])
+    spread = last_json(capsys)
+    assert spread["config"]["planner_options"] == {"mppi": {"temperature_scale": "spread", "update_std": True}}
+    assert spread["cem_anchor"]["final_cost"] == plain["cem_anchor"]["final_cost"]  # the anchor takes none
+    assert spread["runs"][0]["final_cost"] != plain["runs"][0]["final_cost"]  # mppi took them
+    with pytest.raises(SystemExit, match="PLANNER.KEY=VALUE with PLANNER one of --planners"):
+        module.main(tiny + ["--planners", "mppi", "--option", "gd.lr=0.1"])
+    with pytest.raises(ConfigError, match="planner.temprature"):
+        module.main(tiny + ["--planners", "mppi", "--option", "mppi.temprature=1"])
 
 
 def tiny_model():
