@@ -81,7 +81,12 @@ def mppi(env, **kw):
 
 
 # -- the toy optimum ------------------------------------------------------------------------------
-@pytest.mark.parametrize("make", [icem, mppi], ids=["icem", "mppi"])
+@pytest.mark.parametrize("make", [
+    icem,
+    lambda env, **kw: mppi(env, top_k=20, **kw),  # the spread of the elites' returns, as at a preset
+    lambda env, **kw: mppi(env, temperature=0.1, **kw),  # every sample weighted: the worst sets the spread
+    lambda env, **kw: mppi(env, temperature_scale="reward", update_std=False, **kw),
+], ids=["icem", "mppi", "mppi_all_samples", "mppi_reward_fixed_std"])
 def test_planner_finds_the_known_optimum(make):
     torch.manual_seed(0)
     planner = make(ToyEnv(), num_candidates=200)
@@ -271,10 +276,12 @@ def test_mppi_with_a_spread_temperature_plans_the_same_at_any_reward_scale():
 
 @pytest.mark.parametrize("make, reaches_bound", [
     (lambda env: icem(env, min_std=1e-3), True),
-    (lambda env: mppi(env), True),
-    (lambda env: mppi(env, update_std=True, min_std=1e-3), False),
-    (lambda env: mppi(env, update_std=True, top_k=1), False),
-], ids=["icem", "mppi", "mppi_update_std", "mppi_top_k_1"])
+    (lambda env: mppi(env, update_std=False, temperature_scale="reward"), True),
+    (lambda env: mppi(env, update_std=False), False),  # spread-scaled weights of a fixed std: finite, slower
+    (lambda env: mppi(env, min_std=1e-3), False),
+    (lambda env: mppi(env, top_k=1), False),
+    (lambda env: mppi(env, temperature_scale="reward", min_std=1e-3), False),
+], ids=["icem", "mppi_fixed_std_reward", "mppi_fixed_std", "mppi_update_std", "mppi_top_k_1", "mppi_update_std_reward"])
 def test_an_optimum_on_the_action_bounds_gives_no_nan(make, reaches_bound):
     """The target lies outside the box: samples pile up on the bound, where they are all equal
     (zero variance); the plan must stay finite and in the box, warm started from the bound too.

@@ -176,7 +176,8 @@ def test_a_planner_env_preset_file_sets_one_planners_options_on_one_env_at_one_p
         assert (other.planner.population_decay, other.planner.warm_start) == (0.8, True)
     assert _preset("quick", "env=pusht", "planner=icem", "planner.warm_start=true").planner.warm_start is True
     mppi = _preset("quick", "env=pusht", "planner=mppi")
-    assert (mppi.planner.temperature, mppi.planner.update_std, mppi.planner.top_k) == (1.0, True, 10)
+    assert (mppi.planner.temperature, mppi.planner.update_std, mppi.planner.top_k, mppi.planner.warm_start) == (0.3, True, 10, False)
+    assert _preset("quick", "env=point", "planner=mppi").planner.warm_start is True  # planner/mppi.yaml's
     assert "population_decay" not in _preset("quick", "env=pusht").planner  # planner=cem: nothing added
 
 

@@ -113,7 +113,7 @@ def test_planner_comparison_rows_plan_with_the_options_planner_name_gets_on_that
     pusht = {label: planner for label, _, planner in rows(sizes, "pusht", "quick")}
     point = {label: planner for label, _, planner in rows(sizes, "point", "quick")}
     assert pusht["iCEM (MPC)"]["population_decay"] == 1.0 and pusht["iCEM (MPC)"]["warm_start"] is False
-    assert pusht["MPPI (MPC)"]["temperature"] == 1.0 and pusht["MPPI (MPC)"]["top_k"] == 10
+    assert pusht["MPPI (MPC)"]["warm_start"] is False and pusht["MPPI (MPC)"]["top_k"] == 10
     assert "population_decay" not in point["iCEM (MPC)"] and "temperature" not in point["MPPI (MPC)"]
     assert pusht["MPC (torchrl CEM)"] == point["MPC (torchrl CEM)"] == {"name": "cem", **sizes}
 

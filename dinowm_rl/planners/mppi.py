@@ -9,7 +9,10 @@ more) give finite plans. With ``temperature_scale="reward"`` the temperature is 
 small values approach the argmax, large ones the plain average. With ``"spread"`` it is a fraction
 of each row's spread of weighted returns (best minus worst of the samples that get weight), so the
 weights do not change when the rewards are shifted or scaled: the worst weighted sample gets
-``exp(-1 / temperature)`` of the best one's weight, however small the costs have become. Optionally (``update_std``) the std is refitted as the weighted
+``exp(-1 / temperature)`` of the best one's weight, however small the costs have become (with
+every sample weighted, ``top_k=None``, the worst sample sets the spread: use a lower temperature,
+or weight the elites as the presets do). The defaults (``spread``, 0.3, a refitted std) were chosen
+on the tuning states and episodes of docs/evaluation.md section 7o. Optionally (``update_std``) the std is refitted as the weighted
 std, clamped below by ``min_std``; ``top_k`` restricts the weights to the best samples (1 is
 the argmax, which needs no std of its own).
 
@@ -102,10 +105,10 @@ class MPPIPlanner(SequencePlanner):
         planning_horizon: int,
         optim_steps: int,
         num_candidates: int,
-        temperature: float = 0.1,
-        temperature_scale: str = "reward",
+        temperature: float = 0.3,
+        temperature_scale: str = "spread",
         noise_std: float = 1.0,
-        update_std: bool = False,
+        update_std: bool = True,
         min_std: float = 0.01,
         top_k: int | None = None,
         warm_start: bool = True,
@@ -161,10 +164,10 @@ class MPPIConfig(Checked):
     horizon: int = field(default=5, metadata=POSITIVE)  # action tokens per plan
     num_candidates: int = field(default=300, metadata=POSITIVE)  # samples per iteration
     optim_steps: int = field(default=30, metadata=POSITIVE)  # MPPI iterations per plan
-    temperature: float = field(default=0.1, metadata=POSITIVE)  # softmax temperature (units: temperature_scale)
-    temperature_scale: str = field(default="reward", metadata=one_of("reward", "spread"))  # reward units, or x the weighted returns' spread
+    temperature: float = field(default=0.3, metadata=POSITIVE)  # softmax temperature (units: temperature_scale)
+    temperature_scale: str = field(default="spread", metadata=one_of("reward", "spread"))  # x the weighted returns' spread, or reward units
     noise_std: float = field(default=1.0, metadata=POSITIVE)  # sampling std (initial std with update_std)
-    update_std: bool = False  # refit the std to the weighted samples each iteration
+    update_std: bool = True  # refit the std to the weighted samples each iteration
     min_std: float = field(default=0.01, metadata=POSITIVE)  # lower bound of the refitted std
     top_k: int | None = None  # weight only the best top_k samples, in [1, num_candidates]; null: all
     warm_start: bool = True  # start from the previous plan, shifted by the executed actions
