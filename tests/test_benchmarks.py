@@ -68,11 +68,11 @@ def test_plan_quality_passes_options_to_one_planner(capsys):
     module = load("plan_quality")
     module.main(tiny + ["--planners", "mppi"])
     plain = last_json(capsys)
-    module.main(tiny + ["--planners", "mppi", "--option", "mppi.temperature_scale=spread", "--option", "mppi.update_std=true"])
-    spread = last_json(capsys)
-    assert spread["config"]["planner_options"] == {"mppi": {"temperature_scale": "spread", "update_std": True}}
-    assert spread["cem_anchor"]["final_cost"] == plain["cem_anchor"]["final_cost"]  # the anchor takes none
-    assert spread["runs"][0]["final_cost"] != plain["runs"][0]["final_cost"]  # mppi took them
+    module.main(tiny + ["--planners", "mppi", "--option", "mppi.temperature_scale=reward", "--option", "mppi.update_std=false"])
+    other = last_json(capsys)
+    assert other["config"]["planner_options"] == {"mppi": {"temperature_scale": "reward", "update_std": False}}
+    assert other["cem_anchor"]["final_cost"] == plain["cem_anchor"]["final_cost"]  # the anchor takes none
+    assert other["runs"][0]["final_cost"] != plain["runs"][0]["final_cost"]  # mppi took them
     with pytest.raises(SystemExit, match="PLANNER.KEY=VALUE with PLANNER one of --planners"):
         module.main(tiny + ["--planners", "mppi", "--option", "gd.lr=0.1"])
     with pytest.raises(ConfigError, match="planner.temprature"):
