@@ -123,7 +123,8 @@ def build_steps(device: str, smoke: bool, work: Path) -> list[Step]:
                 "--samples", "8", "--budgets", "1,2", "--anchor-iterations", "2", "--states", "2", "--horizon", "2"]
                if smoke else
                ["--num-patches", "196", "--depth", "6", "--heads", "16", "--mlp-dim", "2048", "--samples", "300",
-                "--budgets", "5,10,20,30", "--anchor-iterations", "30", "--states", "4"])
+                "--top-k", "30", "--budgets", "5,10,15,20,30", "--anchor-iterations", "30", "--states", "4"])
+    # --top-k 30: MPPI weights the paper preset's 30 elites (as planner=mppi does there), not all 300 samples
     encode = (["--encoders", "dinov2_vits14,resnet18", "--frames", "4", "--batch", "2", "--resolution", "28"]
               if smoke else ["--encoders", "dinov2_vits14,dinov2_vitb14,resnet18", "--frames", "256", "--batch", "64",
                              "--bf16"])
