@@ -11,10 +11,10 @@ of each row's spread of weighted returns (best minus worst of the samples that g
 weights do not change when the rewards are shifted or scaled: the worst weighted sample gets
 ``exp(-1 / temperature)`` of the best one's weight, however small the costs have become (with
 every sample weighted, ``top_k=None``, the worst sample sets the spread: use a lower temperature,
-or weight the elites as the presets do). The defaults (``spread``, 0.3, a refitted std) were chosen
-on the tuning states and episodes of docs/evaluation.md section 7o. Optionally (``update_std``) the std is refitted as the weighted
-std, clamped below by ``min_std``; ``top_k`` restricts the weights to the best samples (1 is
-the argmax, which needs no std of its own).
+or weight the elites as the presets do). Optionally (``update_std``) the std is refitted as the
+weighted std, clamped below by ``min_std``; ``top_k`` restricts the weights to the best samples
+(1 is the argmax, which needs no std of its own). The defaults (``spread``, 0.3, a refitted std)
+were chosen on the tuning states and episodes of docs/evaluation.md section 7o.
 
 Randomness: one noise tensor ``(num_candidates, horizon, A)`` per iteration (from ``generator``,
 or torch's global generator), shared by every batch row (episode), so ``E`` episodes planned
@@ -35,7 +35,7 @@ from dinowm_rl.planners.registry import PlannerEntry
 
 def mppi_weights(returns: torch.Tensor, temperature: float, dim: int = -1, top_k: int | None = None,
                  relative: bool = False) -> torch.Tensor:
-    """``softmax(returns / temperature)`` along ``dim``, finite for any input.
+    """``softmax(returns / temperature)`` along ``dim`` (``/ (temperature * spread)`` if ``relative``), finite for any input.
 
     NaN returns and ``-inf`` get weight 0, ``+inf`` counts as the largest finite value, only the
     ``top_k`` best returns (if given) get weight; a slice with no usable return is uniform.
