@@ -32,6 +32,8 @@ from dinowm_rl.errors import ConfigError
 from dinowm_rl.planners.base import SequencePlanner
 from dinowm_rl.planners.registry import PlannerEntry
 
+TEMPERATURE_SCALES = ("reward", "spread")  # the temperature's unit: reward units, or x the weighted returns' spread
+
 
 def mppi_weights(returns: torch.Tensor, temperature: float, dim: int = -1, top_k: int | None = None,
                  relative: bool = False) -> torch.Tensor:
@@ -119,8 +121,8 @@ class MPPIPlanner(SequencePlanner):
         super().__init__(env, planning_horizon, warm_start=warm_start, reward_key=reward_key, action_key=action_key)
         if not temperature > 0:
             raise ValueError(f"temperature must be > 0, got {temperature}")
-        if temperature_scale not in ("reward", "spread"):
-            raise ValueError(f"temperature_scale must be 'reward' or 'spread', got {temperature_scale!r}")
+        if temperature_scale not in TEMPERATURE_SCALES:
+            raise ValueError(f"temperature_scale must be one of {TEMPERATURE_SCALES}, got {temperature_scale!r}")
         if top_k is not None and not 1 <= top_k <= num_candidates:
             raise ValueError(f"top_k must be None or in [1, num_candidates={num_candidates}], got {top_k}")
         self.optim_steps, self.num_candidates, self.temperature = optim_steps, num_candidates, temperature
@@ -165,7 +167,7 @@ class MPPIConfig(Checked):
     num_candidates: int = field(default=300, metadata=POSITIVE)  # samples per iteration
     optim_steps: int = field(default=30, metadata=POSITIVE)  # MPPI iterations per plan
     temperature: float = field(default=0.3, metadata=POSITIVE)  # softmax temperature (units: temperature_scale)
-    temperature_scale: str = field(default="spread", metadata=one_of("reward", "spread"))  # x the weighted returns' spread, or reward units
+    temperature_scale: str = field(default="spread", metadata=one_of(*TEMPERATURE_SCALES))  # x the weighted returns' spread, or reward units
     noise_std: float = field(default=1.0, metadata=POSITIVE)  # sampling std (initial std with update_std)
     update_std: bool = True  # refit the std to the weighted samples each iteration
     min_std: float = field(default=0.01, metadata=POSITIVE)  # lower bound of the refitted std
