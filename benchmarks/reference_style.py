@@ -1,9 +1,10 @@
-"""The authors' planner costs, on our trained weights: a baseline for ``plan_speed.py``.
+"""The authors' planning and training costs, on our weights: baselines for ``plan_speed.py`` and
+``train_speed.py``.
 
-DINO-WM's reference planning code spends compute our pipeline avoids. This module reproduces
-those costs with the *same parameters* as :class:`~dinowm_rl.models.predictor.CausalFramePredictor`
-(nothing is copied: the modules below hold our predictor / world model and read its weights), so a
-speed comparison compares equal computations:
+DINO-WM's reference code spends compute our pipeline avoids. This module reproduces those costs
+with the *same parameters* as :class:`~dinowm_rl.models.predictor.CausalFramePredictor` (nothing
+is copied: the modules below hold our predictor / world model and read its weights), so a speed
+comparison compares equal computations. Planning (``plan_speed.py --reference-style``):
 
 * **explicit masked attention**: scores ``q k^T / sqrt(d)`` materialised, the block-causal mask
   applied with ``masked_fill(-inf)``, ``softmax``, ``@ v``; no fused attention kernel;
@@ -14,10 +15,20 @@ speed comparison compares equal computations:
 
 :class:`ReferenceStyleEnv` is a :class:`~dinowm_rl.DinoWMEnv` that does all three, so any
 planner of the registry runs in it unchanged.
+
+Training (``train_speed.py``'s reference step): the predictor with explicit masked attention
+(:func:`reference_predictor`, dropout on the attention weights as the reference has it), and
+:class:`AuthorsStyleDecoder`, the reference's image decoder (a VQ-VAE decoder with quantisation
+off: 384 channels, 4 residual blocks of 128, two 4x upsampling stages), which the reference trains
+in every step on the window's observed *and* predicted latents (``H + 1`` plus ``H`` frames).
 """
 from __future__ import annotations
 
+import contextlib
+import math
+
 import torch
+import torch.nn.functional as F
 from torch import nn
 
 from dinowm_rl import DinoWMEnv
@@ -25,17 +36,19 @@ from dinowm_rl.models.predictor import CausalFramePredictor
 
 
 def explicit_attention(attn: nn.Module, x: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
-    """Our ``Attention`` block's output (residual not added) computed the reference way."""
+    """Our ``Attention`` block's output (residual not added) computed the reference way; in train
+    mode with dropout on the attention weights, as the reference's ``Attention`` applies it."""
     b, n, _ = x.shape
     q, k, v = (attn._split(t) for t in attn.to_qkv(attn.norm(x)).chunk(3, dim=-1))  # (B, h, N, d)
     dots = torch.matmul(q, k.transpose(-1, -2)) * q.shape[-1] ** -0.5  # (B, h, N, N), materialised
     dots = dots.masked_fill(~mask, float("-inf"))
-    out = torch.matmul(dots.softmax(dim=-1), v)  # (B, h, N, d)
+    weights = F.dropout(dots.softmax(dim=-1), p=attn.dropout, training=attn.training)
+    out = torch.matmul(weights, v)  # (B, h, N, d)
     return attn.to_out(out.transpose(1, 2).reshape(b, n, -1))
 
 
 class ReferencePredictor(nn.Module):
-    """:class:`CausalFramePredictor`'s weights, the reference computation (eval mode: no dropout).
+    """:class:`CausalFramePredictor`'s weights, the reference computation (its dropout in train mode).
 
     Examples:
         >>> net = CausalFramePredictor(dim=8, num_patches=4, num_frames=3, depth=1, heads=2, dim_head=4,
@@ -115,3 +128,82 @@ class ReferenceStyleEnv(DinoWMEnv):
             visual[..., slot, :, :] = z.reshape(*batch, *visual.shape[-2:]).to(visual.dtype)
             tensordict.set("visual_history", visual)
         return super().rollout(*args, tensordict=tensordict, **kwargs)
+
+
+@contextlib.contextmanager
+def reference_predictor(world_model: nn.Module):
+    """Within the block, ``world_model.predictor`` is a :class:`ReferencePredictor` of itself (the
+    same parameters, explicit masked attention); restored on exit.
+
+    Examples:
+        >>> from dinowm_rl import DinoWorldModel, WorldModelConfig
+        >>> model = DinoWorldModel(WorldModelConfig(emb_dim=8, num_patches=4, history=2, action_dim=2,
+        ...                                         proprio_dim=2, depth=1, heads=2, dim_head=4, mlp_dim=16)).eval()
+        >>> z, p, a = torch.randn(3, 3, 4, 8), torch.randn(3, 3, 2), torch.randn(3, 3, 2)
+        >>> fused = model.loss(z, p, a)["loss"]
+        >>> with reference_predictor(model):
+        ...     explicit = model.loss(z, p, a)["loss"]
+        >>> torch.allclose(fused, explicit, atol=1e-5)
+        True
+    """
+    predictor = world_model.predictor
+    world_model.predictor = ReferencePredictor(predictor)
+    try:
+        yield world_model
+    finally:
+        world_model.predictor = predictor
+
+
+class _ResidualBlock(nn.Module):
+    """ReLU, 3x3 conv to ``hidden``, ReLU, 1x1 conv back, plus the input (the reference's ``ResBlock``)."""
+
+    def __init__(self, channels: int, hidden: int):
+        super().__init__()
+        self.net = nn.Sequential(nn.ReLU(), nn.Conv2d(channels, hidden, 3, padding=1), nn.ReLU(),
+                                 nn.Conv2d(hidden, channels, 1))
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return x + self.net(x)
+
+
+def _upsampling_stage(in_channels: int, out_channels: int, channels: int, blocks: int, hidden: int) -> nn.Sequential:
+    """3x3 conv to ``channels``, ``blocks`` residual blocks, then two stride-2 transposed convs: 4x the side."""
+    return nn.Sequential(
+        nn.Conv2d(in_channels, channels, 3, padding=1),
+        *(_ResidualBlock(channels, hidden) for _ in range(blocks)),
+        nn.ReLU(),
+        nn.ConvTranspose2d(channels, channels // 2, 4, stride=2, padding=1),
+        nn.ReLU(),
+        nn.ConvTranspose2d(channels // 2, out_channels, 4, stride=2, padding=1),
+    )
+
+
+class AuthorsStyleDecoder(nn.Module):
+    """The reference's image decoder at its published size: patch latents ``(N, P, E)`` on a square
+    grid of side ``s`` -> images ``(N, 3, 16 s, 16 s)`` (224 px from DINOv2's 14 x 14 patches).
+
+    Two upsampling stages (``E -> E`` channels, then ``E -> 3``), each a 3x3 conv to ``channels``,
+    ``blocks`` residual blocks of ``hidden`` channels and two stride-2 transposed convs; no output
+    activation (the reference regresses images normalised to [-1, 1]). Its cost, not its outputs,
+    is what ``train_speed.py`` needs.
+
+    Examples:
+        >>> dec = AuthorsStyleDecoder(emb_dim=8, channels=8, blocks=1, hidden=4)
+        >>> dec(torch.randn(2, 4, 8)).shape
+        torch.Size([2, 3, 32, 32])
+    """
+
+    upsampling = 16
+
+    def __init__(self, emb_dim: int, channels: int = 384, blocks: int = 4, hidden: int = 128):
+        super().__init__()
+        self.upsample = _upsampling_stage(emb_dim, emb_dim, channels, blocks, hidden)
+        self.to_image = _upsampling_stage(emb_dim, 3, channels, blocks, hidden)
+
+    def forward(self, latents: torch.Tensor) -> torch.Tensor:
+        n, p, e = latents.shape
+        side = math.isqrt(p)
+        if side * side != p:
+            raise ValueError(f"AuthorsStyleDecoder needs a square patch grid, got {p} patches")
+        x = latents.transpose(1, 2).reshape(n, e, side, side)
+        return self.to_image(self.upsample(x))

@@ -7,15 +7,29 @@ detached latents. This script times both on random data at the same model size:
 
 * **ours**: a batch of cached latents ``(B, H+1, P, E)`` -> the world model's teacher-forced
   loss -> backward -> AdamW step (what ``Trainer`` does per step, with ``train.precision``);
-* **reference style**: the same batch as uint8 frames ``(B, H+1, S, S, 3)`` -> frozen encoder
-  forward (no grad) -> the same loss, plus :class:`~dinowm_rl.models.decoder.TransposedConvDecoder`
-  reconstructing every frame from its latent, both losses back-propagated in one step.
+* **reference style** (``--reference-decoder authors``, the default): what the authors' training
+  step computes, at the same model size: the same batch as uint8 frames ``(B, H+1, S, S, 3)`` ->
+  frozen encoder forward (no grad) -> the same loss with explicit masked attention
+  (``reference_style.reference_predictor``) -> the reference's image decoder
+  (``reference_style.AuthorsStyleDecoder``: 384 channels, 4 residual blocks, 16x upsampling)
+  reconstructing the ``H + 1`` observed frames from their latents, back-propagated with the
+  predictor's loss in one step, and the ``H`` predicted frames from the (detached) predictions,
+  forward only (the reference computes that reconstruction loss every step but leaves it out of
+  the loss it back-propagates). Frames whose side is not 16x the patch grid's are resized to the
+  decoder's output for its loss;
+* ``--reference-decoder ours``: the step this benchmark timed before (our small
+  :class:`~dinowm_rl.models.decoder.TransposedConvDecoder` of ``--decoder-channels`` on the
+  observed frames only); ``--reference-attention fused`` keeps our fused attention in the
+  reference step. Together they reproduce the earlier figures of docs/scale.md.
 
 The two steps alternate (one of each per round, ``--steps`` rounds after a warm-up step of each)
 and each figure is the median of its rounds, so a change of machine load hits both alike.
 Prints one JSON object on its last line with ``samples_per_s``, ``reference_samples_per_s``,
 ``speedup_vs_reference``, ``peak_memory_bytes`` (ours: ru_maxrss on CPU read before the reference
-runs, torch.cuda.max_memory_allocated on CUDA) and ``reference_peak_memory_bytes``; with
+runs, torch.cuda.max_memory_allocated on CUDA) and ``reference_peak_memory_bytes``, the FLOPs of a
+training sample (``flops_per_sample``, ``reference_flops_per_sample``, their ratio, and the
+reference's split into encoder, predictor and decoder; ``torch.utils.flop_counter``'s count of
+matmuls, convolutions and attention, forward and backward; null with ``--compile``); with
 ``--with-decoder`` also ``joint_samples_per_s`` and ``joint_decoder_cost`` (the extra time of our
 step with ``decoder.joint=true``, as a fraction). The default
 is the paper's size (224 px frames, encoder input 196 px = 196 patches, depth 6, 16 heads x 64,
@@ -35,13 +49,16 @@ if __name__ == "__main__":  # first: a restart (CPU allocator setting, dinowm_rl
     reexec_with_tuned_malloc()
 
 import argparse  # noqa: E402
+import contextlib  # noqa: E402
 import json  # noqa: E402
+import math  # noqa: E402
 import platform  # noqa: E402
 import sys  # noqa: E402
 import time  # noqa: E402
 from pathlib import Path  # noqa: E402
 
 import torch  # noqa: E402
+import torch.nn.functional as F  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))  # plan_speed.py, also when imported by tests
 
@@ -51,6 +68,9 @@ from dinowm_rl.models.decoder import TransposedConvDecoder, to_unit  # noqa: E40
 from dinowm_rl.pipeline import compile_model  # noqa: E402
 from dinowm_rl.runtime import malloc_tuned  # noqa: E402
 from plan_speed import peak_memory_bytes, sync  # noqa: E402
+from reference_style import AuthorsStyleDecoder, reference_predictor  # noqa: E402
+
+from dinowm_rl.evaluation.flops import count_flops  # noqa: E402
 
 #: model and frame sizes of the two presets (the paper's: REFERENCE.md section 4; quick: preset/quick.yaml)
 SIZES = {
@@ -75,7 +95,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--batch", type=int, default=8, help="windows per step")
     p.add_argument("--steps", type=int, default=3, help="timed steps of each, alternating (after one warm-up step each)")
     p.add_argument("--precision", choices=("fp32", "bf16"), default="fp32", help="autocast of both steps' forward")
-    p.add_argument("--decoder-channels", type=int, default=64)
+    p.add_argument("--reference-decoder", choices=("authors", "ours"), default="authors",
+                   help="the reference step's decoder: the authors' (AuthorsStyleDecoder on observed and predicted "
+                        "frames) or our TransposedConvDecoder on the observed frames (the earlier benchmark)")
+    p.add_argument("--reference-attention", choices=("explicit", "fused"), default="explicit",
+                   help="the reference step's attention: explicit masked scores, as the authors', or our fused kernel")
+    p.add_argument("--decoder-channels", type=int, default=64, help="our TransposedConvDecoder's width")
     p.add_argument("--device", default="cpu")
     p.add_argument("--compile", action="store_true",
                    help="torch.compile the predictor as train.compile=true does (every variant uses it; the warm-up "
@@ -136,7 +161,11 @@ def main(argv: list[str] | None = None) -> dict:
         loss.backward()
         optimizer.step()
 
-    ours()  # warm-up
+    counting = not args.compile  # the FLOP counter's dispatch mode and torch.compile do not mix
+    if counting:
+        flops = count_flops(ours)  # the warm-up step, counted
+    else:
+        ours()  # warm-up (compiles)
     ours_times = []
     result = {
         "size": args.size, **size, "patches": p, "batch": b, "steps": args.steps, "precision": args.precision,
@@ -144,6 +173,9 @@ def main(argv: list[str] | None = None) -> dict:
         "device": str(device), "threads": torch.get_num_threads(), "torch": torch.__version__,
         "processor": platform.processor(), "malloc_tuned": malloc_tuned(),
         "peak_memory_bytes": peak_memory_bytes(device),
+        "flops_per_sample": flops / b if counting else None,
+        "reference_decoder": None if args.no_reference else args.reference_decoder,
+        "reference_attention": None if args.no_reference else args.reference_attention,
     }
     reference_times, joint_times = [], []
     if args.with_decoder:  # decoder.joint=true: the decoder trained in our step, on cached latents
@@ -168,24 +200,61 @@ def main(argv: list[str] | None = None) -> dict:
 
         joint()  # warm-up
     if not args.no_reference:
-        decoder = TransposedConvDecoder(p, e, size["frame"], args.decoder_channels).to(device).train()
-        ref_optimizer = torch.optim.AdamW([*model.parameters(), *decoder.parameters()], lr=5e-5)
         frames = torch.randint(0, 256, (b, h + 1, size["frame"], size["frame"], 3), dtype=torch.uint8, device=device)
+        authors = args.reference_decoder == "authors"
+        if authors:
+            decoder = AuthorsStyleDecoder(e).to(device).train()
+            side = AuthorsStyleDecoder.upsampling * math.isqrt(p)
+        else:
+            decoder = TransposedConvDecoder(p, e, size["frame"], args.decoder_channels).to(device).train()
+        ref_optimizer = torch.optim.AdamW([*model.parameters(), *decoder.parameters()], lr=5e-5)
+        explicit = args.reference_attention == "explicit"
+        attention = lambda: reference_predictor(model) if explicit else contextlib.nullcontext()  # noqa: E731
         if device.type == "cuda":
             torch.cuda.reset_peak_memory_stats(device)
 
+        def encode():
+            with torch.no_grad():  # the frozen encoder, run on every frame of every window, every step
+                return encoder(frames.flatten(0, 1)).view(b, h + 1, p, e)
+
+        def reconstruction_loss(latents, images):
+            """The authors' decoder's MSE on ``latents`` (B, T, P, E) against uint8 ``images`` (B, T, S, S, 3)."""
+            target = images.flatten(0, 1).permute(0, 3, 1, 2).float() / 127.5 - 1  # the reference's [-1, 1]
+            if target.shape[-1] != side:
+                target = F.interpolate(target, size=(side, side), mode="bilinear", align_corners=False)
+            return torch.mean((decoder(latents.flatten(0, 1)).float() - target) ** 2)
+
+        def decoder_loss(z, prediction):
+            """The decoder's loss that is back-propagated; the authors' predicted-frame reconstruction
+            (frames 2..H+1 from the detached predictions) runs too, forward only, as the reference's does."""
+            if not authors:  # our decoder, on the observed frames
+                return torch.mean((decoder(z.flatten(0, 1)).float() - to_unit(frames.flatten(0, 1))) ** 2)
+            reconstruction_loss(prediction.detach(), frames[:, 1:])  # logged, not back-propagated, by the reference
+            return reconstruction_loss(z, frames)
+
         def reference():
             with autocast():
-                with torch.no_grad():  # the frozen encoder, run on every frame of every window, every step
-                    z = encoder(frames.flatten(0, 1)).view(b, h + 1, p, e)
-                loss = model.loss(z, proprio, action)["loss"]
-                recon = decoder(z.flatten(0, 1))  # decoder trained in the same step
-                loss = loss + torch.mean((recon.float() - to_unit(frames.flatten(0, 1))) ** 2)
+                z = encode()
+                with attention():
+                    out = model.loss(z, proprio, action, return_prediction=True)
+                loss = out["loss"] + decoder_loss(z, out["prediction"])
             ref_optimizer.zero_grad(set_to_none=True)
             loss.backward()
             ref_optimizer.step()
 
-        reference()  # warm-up
+        if counting:  # the reference's FLOPs, and its encoder's and decoder's shares
+            z = encode()
+            prediction = torch.randn(b, h, p, e, device=device)
+            with autocast():
+                parts = {"encoder": count_flops(encode),
+                         "decoder": count_flops(lambda: decoder_loss(z, prediction).backward())}
+            ref_flops = count_flops(reference)  # the warm-up step, counted
+            parts["predictor"] = ref_flops - parts["encoder"] - parts["decoder"]
+            result.update({"reference_flops_per_sample": ref_flops / b,
+                           "flops_ratio_reference_over_ours": ref_flops / flops,
+                           "reference_flops_split": {k: v / ref_flops for k, v in parts.items()}})
+        else:
+            reference()  # warm-up
         result["reference_peak_memory_bytes"] = peak_memory_bytes(device)
     # alternate the variants, one step each per round, so that a change of load hits all alike
     for _ in range(args.steps):

@@ -9,6 +9,7 @@ import torch
 
 from dinowm_rl import DinoWMEnv, DinoWorldModel, WorldModelConfig
 from dinowm_rl.errors import ConfigError
+from dinowm_rl.evaluation.flops import count_flops
 
 BENCHMARKS = Path(__file__).resolve().parents[1] / "benchmarks"
 
@@ -160,6 +161,52 @@ def test_train_speed_prints_json(capsys):
         assert out[key] > 0, key
     assert out["patches"] == 1 and out["size"] == "quick" and out["encoder"] == "resnet18"  # the preset's encoder
     assert out["speedup_vs_reference"] == out["reference_seconds_per_step"] / out["seconds_per_step"]
+
+
+def test_train_speed_reference_step_counts_the_authors_work(capsys):
+    """The reference step's FLOPs: the encoder on the H + 1 frames, the authors' decoder forward and
+    backward on the H + 1 observed latents and forward only on the H predictions (the reference
+    back-propagates only the first reconstruction loss), and the predictor with explicit attention."""
+    bench = load("train_speed")
+    ref = load("reference_style")
+    b, h = 2, 3
+    out = bench.main(["--size", "quick", "--resolution", "28", "--frame", "28", "--depth", "1", "--heads", "2",
+                      "--dim-head", "8", "--mlp-dim", "32", "--batch", str(b), "--steps", "1"])
+    assert out["reference_decoder"] == "authors" and out["reference_attention"] == "explicit"
+    split = out["reference_flops_split"]
+    assert set(split) == {"encoder", "decoder", "predictor"} and min(split.values()) > 0
+    assert sum(split.values()) == pytest.approx(1.0)
+    decoder = ref.AuthorsStyleDecoder(512)  # resnet18 at 28 px: one 512-d token per frame
+    expected = (count_flops(lambda: decoder(torch.randn(b * (h + 1), 1, 512)).square().mean().backward())
+                + count_flops(lambda: decoder(torch.randn(b * h, 1, 512))))
+    assert split["decoder"] * out["reference_flops_per_sample"] * b == pytest.approx(expected, rel=1e-9)
+    # the same predictor work as ours, plus the encoder and decoder
+    assert split["predictor"] * out["reference_flops_per_sample"] == pytest.approx(out["flops_per_sample"], rel=0.05)
+    assert out["flops_ratio_reference_over_ours"] == pytest.approx(out["reference_flops_per_sample"]
+                                                                   / out["flops_per_sample"])
+    earlier = bench.main(["--size", "quick", "--resolution", "28", "--frame", "28", "--depth", "1", "--heads", "2",
+                          "--dim-head", "8", "--mlp-dim", "32", "--batch", str(b), "--steps", "1",
+                          "--reference-decoder", "ours", "--reference-attention", "fused"])
+    assert earlier["reference_flops_per_sample"] < out["reference_flops_per_sample"]
+    assert earlier["flops_per_sample"] == out["flops_per_sample"]
+
+
+def test_reference_predictor_trains_like_ours():
+    """Without dropout, explicit attention gives our loss and our gradients (train mode)."""
+    ref = load("reference_style")
+    cfg = WorldModelConfig(emb_dim=8, num_patches=4, history=3, action_dim=10, proprio_dim=3, depth=2, heads=2,
+                           dim_head=4, mlp_dim=16, dropout=0.0)
+    model = DinoWorldModel(cfg).train()
+    z, p, a = torch.randn(5, 4, 4, 8), torch.randn(5, 4, 3), torch.randn(5, 4, 10)
+    model.loss(z, p, a)["loss"].backward()
+    ours = [q.grad.clone() for q in model.parameters()]
+    model.zero_grad()
+    with ref.reference_predictor(model):
+        assert isinstance(model.predictor, ref.ReferencePredictor)
+        model.loss(z, p, a)["loss"].backward()
+    assert not isinstance(model.predictor, ref.ReferencePredictor)  # restored
+    for mine, theirs in zip(ours, (q.grad for q in model.parameters())):
+        torch.testing.assert_close(theirs, mine, atol=1e-5, rtol=1e-4)
 
 
 def test_model_speed_prints_json_per_model(capsys):
