@@ -1,6 +1,10 @@
+import pytest
 import torch
+import torch.nn.functional as F
 
 from dinowm_rl.models import CausalFramePredictor, DinoWorldModel, frame_causal_mask
+from dinowm_rl.models import predictor as predictor_module
+from dinowm_rl.models.predictor import FRAMEWISE_MIN_PATCHES, frame_causal_attention
 from helpers import adam_steps
 
 
@@ -12,14 +16,16 @@ def test_mask_is_block_lower_triangular():
             assert bool(m[i, j]) == (frame[j] <= frame[i])
 
 
-def _net():
+def _net(patches: int = 4, dropout: float = 0.1):
     torch.manual_seed(0)
-    return CausalFramePredictor(dim=16, num_patches=4, num_frames=3, depth=2, heads=2, dim_head=8, mlp_dim=32).eval()
+    return CausalFramePredictor(dim=16, num_patches=patches, num_frames=3, depth=2, heads=2, dim_head=8, mlp_dim=32,
+                                dropout=dropout).eval()
 
 
-def test_later_frames_never_change_earlier_predictions():
-    net = _net()
-    x = torch.randn(2, 3, 4, 16)
+@pytest.mark.parametrize("patches", [4, FRAMEWISE_MIN_PATCHES])  # one masked call; frame by frame
+def test_later_frames_never_change_earlier_predictions(patches):
+    net = _net(patches)
+    x = torch.randn(2, 3, patches, 16)
     base = net(x)
     for later in (1, 2):
         y = x.clone()
@@ -131,3 +137,47 @@ def test_residual_prediction_adds_the_current_frame_in_every_path(tiny_wm_config
     shared_v, _ = wm.predict_next_shared(visual, prop, act, shared=2)
     plain_v, _ = wm.predict_next(visual.flatten(0, 1), prop.flatten(0, 1), act.flatten(0, 1))
     torch.testing.assert_close(shared_v, plain_v.view(2, 3, 4, 8), atol=1e-5, rtol=1e-5)
+
+
+@pytest.mark.parametrize("frames", [1, 2, 3])
+def test_frame_causal_attention_equals_one_masked_call(frames):
+    q, k, v = (torch.randn(2, 3, frames * 5, 4, requires_grad=True) for _ in range(3))
+    masked = F.scaled_dot_product_attention(q, k, v, attn_mask=frame_causal_mask(frames, 5))
+    framewise = frame_causal_attention(q, k, v, patches=5)
+    torch.testing.assert_close(framewise, masked, atol=1e-6, rtol=1e-5)
+    weights = torch.randn_like(masked)
+    grads = [torch.autograd.grad((out * weights).sum(), (q, k, v)) for out in (masked, framewise)]
+    for ours, reference in zip(grads[1], grads[0]):
+        torch.testing.assert_close(ours, reference, atol=1e-5, rtol=1e-4)
+    with pytest.raises(ValueError, match="5 queries"):
+        frame_causal_attention(q[..., :-1, :], k[..., :-1, :], v[..., :-1, :], patches=5)
+
+
+def test_predictor_frame_by_frame_equals_one_masked_call(monkeypatch):
+    """At FRAMEWISE_MIN_PATCHES patches the predictor goes frame by frame; forcing the masked call
+    (a threshold above it) gives the same outputs and, in training without dropout, the same gradients."""
+    net = _net(FRAMEWISE_MIN_PATCHES, dropout=0.0)
+    x = torch.randn(2, 3, FRAMEWISE_MIN_PATCHES, 16)
+    framewise = net(x)
+    net.train()
+    (net(x) ** 2).mean().backward()
+    framewise_grads = [p.grad.clone() for p in net.parameters()]
+    net.zero_grad()
+    monkeypatch.setattr(predictor_module, "FRAMEWISE_MIN_PATCHES", 10**9)
+    (net(x) ** 2).mean().backward()
+    torch.testing.assert_close(net.eval()(x), framewise, atol=1e-5, rtol=1e-5)
+    for ours, masked in zip(framewise_grads, (p.grad for p in net.parameters())):
+        torch.testing.assert_close(ours, masked, atol=1e-5, rtol=1e-4)
+
+
+def test_only_frames_of_enough_patches_go_frame_by_frame(monkeypatch):
+    def refuse(*args, **kwargs):
+        raise AssertionError("frame by frame")
+
+    monkeypatch.setattr(predictor_module, "frame_causal_attention", refuse)
+    _net(FRAMEWISE_MIN_PATCHES - 1)(torch.randn(1, 3, FRAMEWISE_MIN_PATCHES - 1, 16))  # one masked call
+    with pytest.raises(AssertionError, match="frame by frame"):
+        _net(FRAMEWISE_MIN_PATCHES)(torch.randn(1, 3, FRAMEWISE_MIN_PATCHES, 16))
+    uncausal = CausalFramePredictor(dim=16, num_patches=FRAMEWISE_MIN_PATCHES, num_frames=3, depth=1, heads=2,
+                                    dim_head=8, mlp_dim=32, causal=False)
+    uncausal(torch.randn(1, 3, FRAMEWISE_MIN_PATCHES, 16))  # the mask ablation: no frame structure to use

@@ -2,7 +2,9 @@
 
 Tokens of frame ``t`` attend to every token of frames ``<= t``; no patchify, learned absolute
 position embedding over ``num_frames * num_patches`` slots, pre-LN blocks, fused attention
-(dropout with cheap CPU masks: :mod:`dinowm_rl.models.dropout`).
+(dropout with cheap CPU masks: :mod:`dinowm_rl.models.dropout`). Frames of at least
+:data:`FRAMEWISE_MIN_PATCHES` patches get their attention frame by frame
+(:func:`frame_causal_attention`): no mask, and none of the masked blocks' work.
 """
 from __future__ import annotations
 
@@ -25,6 +27,38 @@ def frame_causal_mask(num_frames: int, num_patches: int, device=None) -> torch.T
     return frame[:, None] >= frame[None, :]
 
 
+#: frames of at least this many patches get :func:`frame_causal_attention` in
+#: :meth:`CausalFramePredictor.forward`; smaller frames keep one masked call, which is cheaper for
+#: them. ``benchmarks/attention_speed.py`` on 2 CPU cores, 3 frames, 16 heads, inference / training:
+#: frame by frame was 0.77x / 0.31x the masked call's speed at 1 patch, 0.89x / 0.67x at 16,
+#: 1.12x / 0.96x at 25, 1.10x / 1.10x at 36, 1.21x / 2.17x at 64 and 1.34x / 2.03x at 196.
+FRAMEWISE_MIN_PATCHES = 32
+
+
+def frame_causal_attention(q: torch.Tensor, k: torch.Tensor, v: torch.Tensor, patches: int, p: float = 0.0,
+                           training: bool = False) -> torch.Tensor:
+    """Attention under :func:`frame_causal_mask`, computed frame by frame.
+
+    The queries of frame ``t`` attend, unmasked, to the keys of frames ``<= t``: the same result as
+    one call masked with ``frame_causal_mask(T, patches)`` (up to rounding), without the masked
+    blocks' work (a third of the scores at ``T = 3``) and, on GPUs, with the flash kernel that a
+    mask rules out. ``q``, ``k``, ``v`` ``(B, h, T * patches, d)``; dropout ``p`` on the attention
+    weights in training, as :func:`~dinowm_rl.models.dropout.attention`.
+
+    Examples:
+        >>> q, k, v = torch.randn(3, 2, 2, 6, 4).unbind(0)
+        >>> masked = F.scaled_dot_product_attention(q, k, v, attn_mask=frame_causal_mask(3, 2))
+        >>> torch.allclose(frame_causal_attention(q, k, v, patches=2), masked, atol=1e-6)
+        True
+    """
+    n = q.shape[-2]
+    if n % patches or k.shape[-2] != n:
+        raise ValueError(f"frame_causal_attention needs T * {patches} queries and as many keys, got {n} queries "
+                         f"and {k.shape[-2]} keys")
+    return torch.cat([attention(q[..., s : s + patches, :], k[..., : s + patches, :], v[..., : s + patches, :], None,
+                                p=p, training=training) for s in range(0, n, patches)], dim=-2)
+
+
 class Attention(nn.Module):
     def __init__(self, dim: int, heads: int, dim_head: int, dropout: float):
         super().__init__()
@@ -38,8 +72,11 @@ class Attention(nn.Module):
         b, n, _ = t.shape
         return t.view(b, n, self.heads, -1).transpose(1, 2)
 
-    def forward(self, x: torch.Tensor, mask: torch.Tensor | None, query_last: int = 0) -> torch.Tensor:
-        """``query_last > 0`` computes outputs only for the last ``query_last`` tokens."""
+    def forward(self, x: torch.Tensor, mask: torch.Tensor | None, query_last: int = 0,
+                frame_patches: int = 0) -> torch.Tensor:
+        """``query_last > 0`` computes outputs only for the last ``query_last`` tokens;
+        ``frame_patches > 0`` computes the frame-causal attention frame by frame
+        (:func:`frame_causal_attention`; ``mask`` is then not read)."""
         h = self.norm(x)
         if query_last:
             w_q, w_kv = self.to_qkv.weight.split([self.to_qkv.out_features // 3, 2 * self.to_qkv.out_features // 3])
@@ -47,8 +84,12 @@ class Attention(nn.Module):
             k, v = F.linear(h, w_kv).chunk(2, dim=-1)
         else:
             q, k, v = self.to_qkv(h).chunk(3, dim=-1)
-        out = attention(self._split(q), self._split(k), self._split(v), mask,
-                        p=self.dropout, training=self.training)  # (B, h, Nq, d)
+        if frame_patches and not query_last:
+            out = frame_causal_attention(self._split(q), self._split(k), self._split(v), frame_patches,
+                                         p=self.dropout, training=self.training)
+        else:
+            out = attention(self._split(q), self._split(k), self._split(v), mask,
+                            p=self.dropout, training=self.training)  # (B, h, Nq, d)
         b, _, n, _ = out.shape
         return self.to_out(out.transpose(1, 2).reshape(b, n, -1))
 
@@ -111,13 +152,14 @@ class CausalFramePredictor(nn.Module):
         n = t * p
         x = self.emb_dropout(tokens.reshape(b, n, d) + self.pos_embedding[:, :n])
         mask = self.mask[:n, :n]
+        framewise = p if self.causal and p >= FRAMEWISE_MIN_PATCHES else 0
         last = len(self.layers) - 1
         for i, (attn, ff) in enumerate(self.layers):
             if last_frame_only and i == last:
                 # The last frame attends to all frames: no mask needed for its queries.
                 x = x[:, -p:] + attn(x, None, query_last=p)
             else:
-                x = x + attn(x, mask)
+                x = x + attn(x, mask, frame_patches=framewise)
             x = x + ff(x)
         x = self.norm(x)
         return x.view(b, -1, p, d)
