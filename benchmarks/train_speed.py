@@ -229,7 +229,9 @@ def main(argv: list[str] | None = None) -> dict:
             (frames 2..H+1 from the detached predictions) runs too, forward only, as the reference's does."""
             if not authors:  # our decoder, on the observed frames
                 return torch.mean((decoder(z.flatten(0, 1)).float() - to_unit(frames.flatten(0, 1))) ** 2)
-            reconstruction_loss(prediction.detach(), frames[:, 1:])  # logged, not back-propagated, by the reference
+            # logged, not back-propagated, by the reference; its graph is freed here at once (the reference
+            # keeps it to the end of its step), so reference_peak_memory_bytes is a lower bound on the reference's
+            reconstruction_loss(prediction.detach(), frames[:, 1:])
             return reconstruction_loss(z, frames)
 
         def reference():
