@@ -67,12 +67,13 @@ def test_world_model_loss_excludes_action_dims_and_trains(tiny_wm_config):
     assert v.shape == (8, 4, 8) and pe.shape == (8, tiny_wm_config.proprio_emb_dim)
 
 
-def test_shared_prefix_forward_equals_independent_forwards():
-    net = _net()
+@pytest.mark.parametrize("patches", [4, FRAMEWISE_MIN_PATCHES])  # one masked call; frame by frame
+def test_shared_prefix_forward_equals_independent_forwards(patches):
+    net = _net(patches)
     for s, u in [(2, 1), (1, 2), (1, 1)]:
-        prefix, suffix = torch.randn(2, s, 4, 16), torch.randn(2, 5, u, 4, 16)
-        full = torch.cat([prefix[:, None].expand(-1, 5, -1, -1, -1), suffix], 2).reshape(10, s + u, 4, 16)
-        expected = net(full, last_frame_only=True)[:, 0].view(2, 5, 4, 16)
+        prefix, suffix = torch.randn(2, s, patches, 16), torch.randn(2, 5, u, patches, 16)
+        full = torch.cat([prefix[:, None].expand(-1, 5, -1, -1, -1), suffix], 2).reshape(10, s + u, patches, 16)
+        expected = net(full, last_frame_only=True)[:, 0].view(2, 5, patches, 16)
         torch.testing.assert_close(net.forward_shared_prefix(prefix, suffix), expected, atol=1e-5, rtol=1e-5)
 
 
@@ -149,8 +150,10 @@ def test_frame_causal_attention_equals_one_masked_call(frames):
     grads = [torch.autograd.grad((out * weights).sum(), (q, k, v)) for out in (masked, framewise)]
     for ours, reference in zip(grads[1], grads[0]):
         torch.testing.assert_close(ours, reference, atol=1e-5, rtol=1e-4)
-    with pytest.raises(ValueError, match="5 queries"):
+    with pytest.raises(ValueError, match="whole frames of 5 patches"):
         frame_causal_attention(q[..., :-1, :], k[..., :-1, :], v[..., :-1, :], patches=5)
+    with pytest.raises(ValueError, match="the last of the keys'"):
+        frame_causal_attention(q, k[..., :0, :], v[..., :0, :], patches=5)  # fewer keys than queries
 
 
 def test_predictor_frame_by_frame_equals_one_masked_call(monkeypatch):

@@ -42,21 +42,27 @@ def frame_causal_attention(q: torch.Tensor, k: torch.Tensor, v: torch.Tensor, pa
     The queries of frame ``t`` attend, unmasked, to the keys of frames ``<= t``: the same result as
     one call masked with ``frame_causal_mask(T, patches)`` (up to rounding), without the masked
     blocks' work (a third of the scores at ``T = 3``) and, on GPUs, with the flash kernel that a
-    mask rules out. ``q``, ``k``, ``v`` ``(B, h, T * patches, d)``; dropout ``p`` on the attention
-    weights in training, as :func:`~dinowm_rl.models.dropout.attention`.
+    mask rules out. ``q`` ``(B, h, Tq * patches, d)`` are the queries of the *last* ``Tq`` frames of
+    the ``Tk >= Tq`` frames of ``k``, ``v`` ``(B, h, Tk * patches, d)`` (``Tq = Tk`` in a window's
+    own attention; fewer when earlier frames' keys come from a shared prefix). Dropout ``p`` on the
+    attention weights in training, as :func:`~dinowm_rl.models.dropout.attention`.
 
     Examples:
         >>> q, k, v = torch.randn(3, 2, 2, 6, 4).unbind(0)
         >>> masked = F.scaled_dot_product_attention(q, k, v, attn_mask=frame_causal_mask(3, 2))
         >>> torch.allclose(frame_causal_attention(q, k, v, patches=2), masked, atol=1e-6)
         True
+        >>> torch.allclose(frame_causal_attention(q[..., 2:, :], k, v, patches=2), masked[..., 2:, :], atol=1e-6)
+        True
     """
-    n = q.shape[-2]
-    if n % patches or k.shape[-2] != n:
-        raise ValueError(f"frame_causal_attention needs T * {patches} queries and as many keys, got {n} queries "
-                         f"and {k.shape[-2]} keys")
-    return torch.cat([attention(q[..., s : s + patches, :], k[..., : s + patches, :], v[..., : s + patches, :], None,
-                                p=p, training=training) for s in range(0, n, patches)], dim=-2)
+    nq, nk = q.shape[-2], k.shape[-2]
+    if nq % patches or nk % patches or nk < nq:
+        raise ValueError(f"frame_causal_attention needs whole frames of {patches} patches, the queries' the last of "
+                         f"the keys', got {nq} queries and {nk} keys")
+    first = nk - nq  # keys before the first query's frame
+    return torch.cat([attention(q[..., s : s + patches, :], k[..., : first + s + patches, :],
+                                v[..., : first + s + patches, :], None, p=p, training=training)
+                      for s in range(0, nq, patches)], dim=-2)
 
 
 class Attention(nn.Module):
@@ -183,6 +189,13 @@ class CausalFramePredictor(nn.Module):
         xs = suffix.reshape(b * n, u * p, d) + self.pos_embedding[:, s * p : (s + u) * p]
         mask_p = self.mask[: s * p, : s * p]
         mask_s = self.mask[s * p : (s + u) * p, : (s + u) * p]
+        framewise = p >= FRAMEWISE_MIN_PATCHES  # as in forward: frame by frame, no mask
+
+        def masked(q, k, v, mask):
+            if framewise:
+                return frame_causal_attention(q, k, v, p)
+            return F.scaled_dot_product_attention(q, k, v, attn_mask=mask)
+
         last = len(self.layers) - 1
         for i, (attn, ff) in enumerate(self.layers):
             qp, kp, vp = (attn._split(t) for t in attn.to_qkv(attn.norm(xp)).chunk(3, dim=-1))
@@ -194,10 +207,10 @@ class CausalFramePredictor(nn.Module):
                 xs = xs[:, -p:] + attn.to_out(out.transpose(1, 2).reshape(b * n, p, -1))
                 xs = xs + ff(xs)
                 break
-            out = F.scaled_dot_product_attention(qs, k, v, attn_mask=mask_s)
+            out = masked(qs, k, v, mask_s)
             xs = xs + attn.to_out(out.transpose(1, 2).reshape(b * n, u * p, -1))
             xs = xs + ff(xs)
-            out = F.scaled_dot_product_attention(qp, kp, vp, attn_mask=mask_p)
+            out = masked(qp, kp, vp, mask_p)
             xp = xp + attn.to_out(out.transpose(1, 2).reshape(b, s * p, -1))
             xp = xp + ff(xp)
         return self.norm(xs).view(b, n, p, d)
