@@ -7,6 +7,8 @@ detached latents. This script times both on random data at the same model size:
 
 * **ours**: a batch of cached latents ``(B, H+1, P, E)`` -> the world model's teacher-forced
   loss -> backward -> AdamW step (what ``Trainer`` does per step, with ``train.precision``);
+  with ``--no-cache`` the step first encodes the window's frames (no grad), as training with
+  ``encoder.cache=false`` (the paper preset's choice) does;
 * **reference style** (``--reference-decoder authors``, the default): what the authors' training
   step computes, at the same model size: the same batch as uint8 frames ``(B, H+1, S, S, 3)`` ->
   frozen encoder forward (no grad) -> the same loss with explicit masked attention
@@ -107,6 +109,9 @@ def build_parser() -> argparse.ArgumentParser:
                         "step compiles, untimed)")
     p.add_argument("--threads", type=int, default=0, help="CPU threads (0: torch's default)")
     p.add_argument("--no-reference", action="store_true", help="time our step only")
+    p.add_argument("--no-cache", action="store_true",
+                   help="our step encodes its windows' frames itself, as encoder.cache=false (the paper preset's "
+                        "choice) trains; by default it reads cached latents")
     p.add_argument("--with-decoder", action="store_true",
                    help="also time our step with the decoder trained in it (decoder.joint=true): joint_samples_per_s")
     return p
@@ -154,9 +159,15 @@ def main(argv: list[str] | None = None) -> dict:
     proprio = torch.randn(b, h + 1, 4, device=device)
     action = torch.randn(b, h + 1, 10, device=device)
 
+    frames = torch.randint(0, 256, (b, h + 1, size["frame"], size["frame"], 3), dtype=torch.uint8, device=device)
+
+    def encode():
+        with torch.no_grad():  # the frozen encoder on every frame of every window
+            return encoder(frames.flatten(0, 1)).view(b, h + 1, p, e)
+
     def ours():
         with autocast():
-            loss = model.loss(latents, proprio, action)["loss"]
+            loss = model.loss(encode() if args.no_cache else latents, proprio, action)["loss"]
         optimizer.zero_grad(set_to_none=True)
         loss.backward()
         optimizer.step()
@@ -169,7 +180,7 @@ def main(argv: list[str] | None = None) -> dict:
     ours_times = []
     result = {
         "size": args.size, **size, "patches": p, "batch": b, "steps": args.steps, "precision": args.precision,
-        "compile": args.compile,
+        "compile": args.compile, "cached_latents": not args.no_cache,
         "device": str(device), "threads": torch.get_num_threads(), "torch": torch.__version__,
         "processor": platform.processor(), "malloc_tuned": malloc_tuned(),
         "peak_memory_bytes": peak_memory_bytes(device),
@@ -200,7 +211,6 @@ def main(argv: list[str] | None = None) -> dict:
 
         joint()  # warm-up
     if not args.no_reference:
-        frames = torch.randint(0, 256, (b, h + 1, size["frame"], size["frame"], 3), dtype=torch.uint8, device=device)
         authors = args.reference_decoder == "authors"
         if authors:
             decoder = AuthorsStyleDecoder(e).to(device).train()
@@ -212,10 +222,6 @@ def main(argv: list[str] | None = None) -> dict:
         attention = lambda: reference_predictor(model) if explicit else contextlib.nullcontext()  # noqa: E731
         if device.type == "cuda":
             torch.cuda.reset_peak_memory_stats(device)
-
-        def encode():
-            with torch.no_grad():  # the frozen encoder, run on every frame of every window, every step
-                return encoder(frames.flatten(0, 1)).view(b, h + 1, p, e)
 
         def reconstruction_loss(latents, images):
             """The authors' decoder's MSE on ``latents`` (B, T, P, E) against uint8 ``images`` (B, T, S, S, 3)."""

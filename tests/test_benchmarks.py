@@ -184,6 +184,12 @@ def test_train_speed_reference_step_counts_the_authors_work(capsys):
     assert split["predictor"] * out["reference_flops_per_sample"] == pytest.approx(out["flops_per_sample"], rel=0.05)
     assert out["flops_ratio_reference_over_ours"] == pytest.approx(out["reference_flops_per_sample"]
                                                                    / out["flops_per_sample"])
+    uncached = bench.main(["--size", "quick", "--resolution", "28", "--frame", "28", "--depth", "1", "--heads", "2",
+                           "--dim-head", "8", "--mlp-dim", "32", "--batch", str(b), "--steps", "1", "--no-cache",
+                           "--no-reference"])
+    assert out["cached_latents"] and not uncached["cached_latents"]  # encoder.cache=false: ours encodes too
+    assert uncached["flops_per_sample"] == pytest.approx(
+        out["flops_per_sample"] + split["encoder"] * out["reference_flops_per_sample"], rel=1e-9)
     earlier = bench.main(["--size", "quick", "--resolution", "28", "--frame", "28", "--depth", "1", "--heads", "2",
                           "--dim-head", "8", "--mlp-dim", "32", "--batch", str(b), "--steps", "1",
                           "--reference-decoder", "ours", "--reference-attention", "fused"])

@@ -34,7 +34,7 @@ def test_every_benchmark_step_parses_with_its_script_s_own_parser(tmp_path, smok
         if script in PARSERS:
             PARSERS[script]().parse_args(step.argv[2:])  # exits (SystemExit) on an unknown or malformed flag
             checked += 1
-    assert checked == 9
+    assert checked == 10
 
 
 def test_paper_steps_are_the_paper_sizes_in_bf16_on_the_device(tmp_path):
@@ -46,6 +46,8 @@ def test_paper_steps_are_the_paper_sizes_in_bf16_on_the_device(tmp_path):
     train = train_speed.build_parser().parse_args(s["train_paper"].argv[2:])
     assert (train.size, train.precision, train.device, train.no_reference, train.compile) == ("paper", "bf16", "cuda", False, False)
     assert train_speed.build_parser().parse_args(s["train_paper_compile"].argv[2:]).compile
+    uncached = train_speed.build_parser().parse_args(s["train_paper_uncached"].argv[2:])
+    assert uncached.no_cache and (uncached.precision, uncached.device, uncached.batch) == ("bf16", "cuda", 32)
     quality = plan_quality.build_parser().parse_args(s["plan_quality_paper"].argv[2:])
     assert (quality.num_patches, quality.depth, quality.heads, quality.mlp_dim, quality.samples) == (196, 6, 16, 2048, 300)
     assert quality.anchor_iterations == 30 and "30" in quality.budgets.split(",") and quality.device == "cuda"
