@@ -28,10 +28,11 @@ def frame_causal_mask(num_frames: int, num_patches: int, device=None) -> torch.T
 
 
 #: frames of at least this many patches get :func:`frame_causal_attention` in
-#: :meth:`CausalFramePredictor.forward`; smaller frames keep one masked call, which is cheaper for
-#: them. ``benchmarks/attention_speed.py`` on 2 CPU cores, 3 frames, 16 heads, inference / training:
-#: frame by frame was 0.77x / 0.31x the masked call's speed at 1 patch, 0.89x / 0.67x at 16,
-#: 1.12x / 0.96x at 25, 1.10x / 1.10x at 36, 1.21x / 2.17x at 64 and 1.34x / 2.03x at 196.
+#: :meth:`CausalFramePredictor.forward` and :meth:`~CausalFramePredictor.forward_shared_prefix`;
+#: smaller frames keep one masked call, which is cheaper for them. ``benchmarks/attention_speed.py``
+#: on 2 CPU cores (3 frames, 16 heads; two runs), speed of frame by frame over the masked call,
+#: inference / training: 0.77x / 0.31x at 1 patch, 0.89x / 0.67x at 16, 1.12x / 0.96x at 25,
+#: 1.10x / 1.10x at 36, 1.21x / 2.17x at 64 and 1.34x / 2.03x at 196.
 FRAMEWISE_MIN_PATCHES = 32
 
 
