@@ -53,6 +53,40 @@ def test_gd_drives_the_cost_to_the_known_optimum(optimizer, lr, bound):
     assert (cost(plan, state) < cost(torch.zeros_like(plan), state)).all()
 
 
+@pytest.mark.parametrize("optimizer", ["adam", "sgd"])
+def test_pruned_gd_halves_its_restarts_keeps_the_best_and_still_reaches_the_optimum(monkeypatch, optimizer):
+    torch.manual_seed(0)
+    planner = GDPlanner(TargetEnv(), planning_horizon=3, restarts=8, optim_steps=30, lr=0.1, optimizer=optimizer,
+                        prune_every=2)
+    scored, best_kept = [], []
+    score = planner.score
+
+    def recording(state, actions):
+        out = score(state, actions)
+        scored.append(actions.shape[1])
+        best_kept.append(out.detach().amax(1))
+        return out
+
+    monkeypatch.setattr(planner, "score", recording)
+    state = states(4, t=2.0)
+    plan = planner.plan(state)
+    assert scored[:8] == [8, 8, 4, 4, 2, 2, 1, 1] and set(scored[8:]) == {1} and len(scored) == 31
+    # the restarts kept are the best: the best score seen never drops when the worse half goes
+    assert all((later >= earlier - 1e-6).all() for earlier, later in zip(best_kept[1:6:2], best_kept[2:7:2]))
+    assert (cost(plan, state) < (0.1 if optimizer == "adam" else 1e-4)).all()  # one Adam restart: not best of 8
+    assert (cost(plan, state) < 0.05 * cost(torch.zeros_like(plan), state)).all()
+
+
+def test_pruning_costs_a_fraction_of_the_rollouts_and_plans_alike_on_the_toy():
+    state = states(16, t=1.0)
+    torch.manual_seed(0)
+    full = GDPlanner(TargetEnv(), planning_horizon=3, restarts=8, optim_steps=30, lr=0.1).plan(state)
+    torch.manual_seed(0)
+    pruned = GDPlanner(TargetEnv(), planning_horizon=3, restarts=8, optim_steps=30, lr=0.1, prune_every=2).plan(state)
+    # 8 x 2 + 4 x 2 + 2 x 2 + 1 x 25 = 53 rollouts against 8 x 31 = 248, to a comparable cost
+    assert cost(pruned, state).mean() < 2 * cost(full, state).mean() + 1e-4
+
+
 def test_gd_beats_cem_at_equal_model_calls_on_the_toy():
     """Equal sequence rollouts: gd 8 restarts x (30 + 1) = 248; CEM 31 candidates x 8 iterations = 248
     (gd also pays 30 backward passes). The toy is smooth, so gradients win."""
@@ -140,6 +174,7 @@ def test_warm_start_adds_the_shifted_previous_plan_as_a_restart():
     ({"noise_std": -0.1}, r"'planner\.noise_std' must be >= 0"),
     ({"horizon": 2.5}, r"'planner\.horizon' must be an integer"),
     ({"warm_start": "no"}, r"'planner\.warm_start' must be true or false"),
+    ({"prune_every": -1}, r"'planner\.prune_every' must be >= 0"),
     ({"top_k": 3}, r"unknown option planner\.top_k for planner=gd; known: planner\.horizon, planner\.restarts"),
 ])
 def test_bad_gd_options_name_the_key(options, message):
@@ -154,7 +189,7 @@ def test_registry_builds_gd_and_the_recipe_yaml_lists_every_default():
     assert isinstance(planner, GDPlanner) and isinstance(planner, SequencePlanner)
     assert (planner.planning_horizon, planner.restarts, planner.optimizer, planner.warm_start) == (2, 3, "sgd", True)
     assert GDConfig() == GDConfig(horizon=5, restarts=8, optim_steps=30, lr=0.1, optimizer="adam", noise_std=0.0,
-                                  warm_start=False)
+                                  warm_start=False, prune_every=0)
     node = planner_yaml("gd")
     assert node.pop("name") == "gd"
     assert planner_config("gd", node) == GDConfig()

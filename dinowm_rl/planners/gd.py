@@ -34,6 +34,9 @@ class GDPlanner(SequencePlanner):
     ``noise_std > 0`` and projects them into the box. The returned restart is, per batch row,
     the best-scoring sequence evaluated (the last iterate is scored once more, so
     ``optim_steps + 1`` rollouts of ``R`` sequences in all, ``optim_steps`` with gradients).
+    With ``prune_every = k > 0``, every ``k`` steps only the better half of the restarts (by the
+    best score each has reached; ``ceil(R / 2)``) go on, with their optimiser state, down to one:
+    ``R`` restarts explore the start, and the later steps cost a fraction of theirs.
 
     Args:
         env: the model env to plan in (differentiable in the action, e.g. :class:`~dinowm_rl.DinoWMEnv`).
@@ -44,6 +47,7 @@ class GDPlanner(SequencePlanner):
         optimizer: ``"adam"`` or ``"sgd"``.
         noise_std: std of Gaussian noise added to the actions after each step (0: none).
         warm_start: add the previous plan, shifted, as one more restart.
+        prune_every: halve the restarts every this many steps, keeping the best (0: never).
 
     Examples:
         >>> import torch
@@ -69,14 +73,17 @@ class GDPlanner(SequencePlanner):
         optimizer: str = "adam",
         noise_std: float = 0.0,
         warm_start: bool = False,
+        prune_every: int = 0,
         reward_key: NestedKey = ("next", "reward"),
         action_key: NestedKey = "action",
     ):
         super().__init__(env, planning_horizon, warm_start=warm_start, reward_key=reward_key, action_key=action_key)
         if optimizer not in OPTIMIZERS:
             raise ValueError(f"optimizer must be one of {', '.join(OPTIMIZERS)}, got {optimizer!r}")
+        if prune_every < 0:
+            raise ValueError(f"prune_every must be >= 0 (0: never prune), got {prune_every}")
         self.restarts, self.optim_steps, self.lr = restarts, optim_steps, lr
-        self.optimizer, self.noise_std = optimizer, noise_std
+        self.optimizer, self.noise_std, self.prune_every = optimizer, noise_std, prune_every
 
     def _starts(self, state: TensorDictBase) -> torch.Tensor:
         """Initial sequences ``(*B, R (+1), T, A)``: random restarts, then the warm-start plan."""
@@ -105,7 +112,7 @@ class GDPlanner(SequencePlanner):
             best_score.copy_(torch.where(better, score, best_score))
             best.copy_(torch.where(better[..., None, None], actions.detach(), best))
 
-        for _ in range(self.optim_steps):
+        for step in range(1, self.optim_steps + 1):
             with torch.enable_grad():
                 score = self.score(state, actions)  # (*B, R)
                 # rows are independent: the gradient of the sum is each sequence's own gradient
@@ -117,11 +124,27 @@ class GDPlanner(SequencePlanner):
                 if self.noise_std > 0:
                     actions.add_(torch.randn_like(actions), alpha=self.noise_std)
                 actions.copy_(torch.maximum(torch.minimum(actions, high), low))
+            if self.prune_every and step % self.prune_every == 0 and step < self.optim_steps \
+                    and actions.shape[k_dim] > 1:
+                actions, optimiser, best, best_score = _halve(actions, optimiser, best, best_score, k_dim)
         with torch.no_grad():
             keep_best(self.score(state, actions))
         choice = best_score.argmax(dim=k_dim)  # (*B,)
         index = choice[..., None, None, None].expand(*choice.shape, 1, *best.shape[k_dim + 1:])
         return best.gather(k_dim, index).squeeze(k_dim)
+
+
+def _halve(actions: torch.Tensor, optimiser: torch.optim.Optimizer, best: torch.Tensor, best_score: torch.Tensor,
+           k_dim: int):
+    """The better ``ceil(R / 2)`` restarts (by ``best_score``) of ``actions`` ``(*B, R, T, A)``, as a new
+    leaf with a new optimiser carrying their state, and their ``best`` and ``best_score``."""
+    keep = best_score.topk((actions.shape[k_dim] + 1) // 2, dim=k_dim).indices  # (*B, R')
+    index = keep[..., None, None].expand(*keep.shape, *actions.shape[k_dim + 1:])
+    kept = actions.detach().gather(k_dim, index).requires_grad_(True)
+    new = type(optimiser)([kept], **optimiser.defaults)
+    new.state[kept] = {key: value.gather(k_dim, index) if torch.is_tensor(value) and value.shape == actions.shape
+                       else value for key, value in optimiser.state[actions].items()}
+    return kept, new, best.gather(k_dim, index), best_score.gather(k_dim, keep)
 
 
 @dataclass(frozen=True)
@@ -145,12 +168,14 @@ class GDConfig(Checked):
     optimizer: str = field(default="adam", metadata=one_of(*OPTIMIZERS))  # adam | sgd
     noise_std: float = field(default=0.0, metadata=NON_NEGATIVE)  # Gaussian noise added to the actions per step
     warm_start: bool = False  # add the previous plan, shifted by the executed actions, as one more restart
+    prune_every: int = field(default=0, metadata=NON_NEGATIVE)  # halve the restarts every k steps, best kept (0: never)
 
 
 def build(env, c: GDConfig) -> GDPlanner:
     """The gd planner for ``env`` from its validated config."""
     return GDPlanner(env, c.horizon, restarts=c.restarts, optim_steps=c.optim_steps, lr=c.lr,
-                     optimizer=c.optimizer, noise_std=c.noise_std, warm_start=c.warm_start)
+                     optimizer=c.optimizer, noise_std=c.noise_std, warm_start=c.warm_start,
+                     prune_every=c.prune_every)
 
 
 ENTRY = PlannerEntry(GDConfig, build, returns_plan=True)

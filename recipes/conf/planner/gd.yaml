@@ -12,3 +12,4 @@ lr: 0.1             # optimiser learning rate, in normalised action units
 optimizer: adam     # adam | sgd
 noise_std: 0.0      # std of Gaussian noise added to the actions after each step (0: plain gradient descent)
 warm_start: false   # also optimise the previous plan, shifted by the executed actions, as one more restart
+prune_every: 0      # every k steps keep the better half of the restarts (by their best score), down to one (0: never)
