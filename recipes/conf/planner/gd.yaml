@@ -2,7 +2,7 @@
 # (dinowm_rl.planners.gd.GDPlanner): random restarts optimised in one batch, projected into the
 # action box after every step; the best restart is the plan. Returns whole plans
 # (eval.actions_per_plan > 1 works). Model calls per plan: (optim_steps + 1) rollouts of
-# `restarts` sequences, optim_steps of them with a backward pass. Of the preset's `preset.search`
+# `restarts` sequences (fewer with prune_every), optim_steps of them with a backward pass. Of the preset's `preset.search`
 # it takes the horizon only: CEM's samples and iterations are not its restarts and gradient steps.
 name: gd
 horizon: ${oc.select:preset.search.horizon,5}          # action tokens per plan
