@@ -16,12 +16,15 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-import time
+from pathlib import Path
 
 import torch
 
-from dinowm_rl.models.dropout import attention
-from dinowm_rl.models.predictor import FRAMEWISE_MIN_PATCHES, frame_causal_attention, frame_causal_mask
+sys.path.insert(0, str(Path(__file__).resolve().parent))  # train_speed.py, also when imported by tests
+
+from dinowm_rl.models.dropout import attention  # noqa: E402
+from dinowm_rl.models.predictor import FRAMEWISE_MIN_PATCHES, frame_causal_attention, frame_causal_mask  # noqa: E402
+from train_speed import median, timed_step  # noqa: E402
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -37,17 +40,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def median_seconds(fn, repeats: int, device: torch.device) -> float:
+    """The median of ``repeats`` timed calls of ``fn``, after one untimed call."""
     fn()
-    times = []
-    for _ in range(repeats):
-        if device.type == "cuda":
-            torch.cuda.synchronize(device)
-        t = time.perf_counter()
-        fn()
-        if device.type == "cuda":
-            torch.cuda.synchronize(device)
-        times.append(time.perf_counter() - t)
-    return sorted(times)[len(times) // 2]
+    return median([timed_step(fn, device) for _ in range(repeats)])
 
 
 def main(argv: list[str] | None = None) -> dict:

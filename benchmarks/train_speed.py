@@ -225,7 +225,7 @@ def main(argv: list[str] | None = None) -> dict:
 
         def reconstruction_loss(latents, images):
             """The authors' decoder's MSE on ``latents`` (B, T, P, E) against uint8 ``images`` (B, T, S, S, 3)."""
-            target = images.flatten(0, 1).permute(0, 3, 1, 2).float() / 127.5 - 1  # the reference's [-1, 1]
+            target = to_unit(images.flatten(0, 1)).permute(0, 3, 1, 2) * 2 - 1  # the reference's [-1, 1]
             if target.shape[-1] != side:
                 target = F.interpolate(target, size=(side, side), mode="bilinear", align_corners=False)
             return torch.mean((decoder(latents.flatten(0, 1)).float() - target) ** 2)
@@ -251,11 +251,11 @@ def main(argv: list[str] | None = None) -> dict:
             ref_optimizer.step()
 
         if counting:  # the reference's FLOPs, and its encoder's and decoder's shares
-            z = encode()
+            encoded = []
             prediction = torch.randn(b, h, p, e, device=device)
             with autocast():
-                parts = {"encoder": count_flops(encode),
-                         "decoder": count_flops(lambda: decoder_loss(z, prediction).backward())}
+                parts = {"encoder": count_flops(lambda: encoded.append(encode()))}
+                parts["decoder"] = count_flops(lambda: decoder_loss(encoded[0], prediction).backward())
             ref_flops = count_flops(reference)  # the warm-up step, counted
             parts["predictor"] = ref_flops - parts["encoder"] - parts["decoder"]
             result.update({"reference_flops_per_sample": ref_flops / b,

@@ -150,10 +150,13 @@ def test_generate_speed_prints_json_and_one_dataset_per_seed(capsys):
     assert out["same_dataset_across_workers"] == {"point": True}
 
 
+#: train_speed.py at tiny sizes: the quick size's ResNet-18 at 28 px (one 512-d token), 1 block, batch 2, 1 step
+TINY_TRAIN = ["--size", "quick", "--resolution", "28", "--frame", "28", "--depth", "1", "--heads", "2", "--dim-head", "8",
+              "--mlp-dim", "32", "--batch", "2", "--steps", "1"]
+
+
 def test_train_speed_prints_json(capsys):
-    out = load("train_speed").main(["--size", "quick", "--resolution", "28", "--frame", "28", "--depth", "1",
-                                    "--heads", "2", "--dim-head", "8", "--mlp-dim", "32", "--batch", "2",
-                                    "--steps", "1", "--with-decoder"])
+    out = load("train_speed").main([*TINY_TRAIN, "--with-decoder"])
     assert last_json(capsys) == json.loads(json.dumps(out))
     assert out["joint_samples_per_s"] > 0 and out["joint_decoder_cost"] > -1
     for key in ("samples_per_s", "reference_samples_per_s", "speedup_vs_reference", "peak_memory_bytes",
@@ -169,9 +172,8 @@ def test_train_speed_reference_step_counts_the_authors_work(capsys):
     back-propagates only the first reconstruction loss), and the predictor with explicit attention."""
     bench = load("train_speed")
     ref = load("reference_style")
-    b, h = 2, 3
-    out = bench.main(["--size", "quick", "--resolution", "28", "--frame", "28", "--depth", "1", "--heads", "2",
-                      "--dim-head", "8", "--mlp-dim", "32", "--batch", str(b), "--steps", "1"])
+    b, h = 2, 3  # TINY_TRAIN's batch and the quick size's history
+    out = bench.main(TINY_TRAIN)
     assert out["reference_decoder"] == "authors" and out["reference_attention"] == "explicit"
     split = out["reference_flops_split"]
     assert set(split) == {"encoder", "decoder", "predictor"} and min(split.values()) > 0
@@ -184,15 +186,11 @@ def test_train_speed_reference_step_counts_the_authors_work(capsys):
     assert split["predictor"] * out["reference_flops_per_sample"] == pytest.approx(out["flops_per_sample"], rel=0.05)
     assert out["flops_ratio_reference_over_ours"] == pytest.approx(out["reference_flops_per_sample"]
                                                                    / out["flops_per_sample"])
-    uncached = bench.main(["--size", "quick", "--resolution", "28", "--frame", "28", "--depth", "1", "--heads", "2",
-                           "--dim-head", "8", "--mlp-dim", "32", "--batch", str(b), "--steps", "1", "--no-cache",
-                           "--no-reference"])
+    uncached = bench.main([*TINY_TRAIN, "--no-cache", "--no-reference"])
     assert out["cached_latents"] and not uncached["cached_latents"]  # encoder.cache=false: ours encodes too
     assert uncached["flops_per_sample"] == pytest.approx(
         out["flops_per_sample"] + split["encoder"] * out["reference_flops_per_sample"], rel=1e-9)
-    earlier = bench.main(["--size", "quick", "--resolution", "28", "--frame", "28", "--depth", "1", "--heads", "2",
-                          "--dim-head", "8", "--mlp-dim", "32", "--batch", str(b), "--steps", "1",
-                          "--reference-decoder", "ours", "--reference-attention", "fused"])
+    earlier = bench.main([*TINY_TRAIN, "--reference-decoder", "ours", "--reference-attention", "fused"])
     assert earlier["reference_flops_per_sample"] < out["reference_flops_per_sample"]
     assert earlier["flops_per_sample"] == out["flops_per_sample"]
 

@@ -66,6 +66,15 @@ def frame_causal_attention(q: torch.Tensor, k: torch.Tensor, v: torch.Tensor, pa
                       for s in range(0, nq, patches)], dim=-2)
 
 
+def _attend(q: torch.Tensor, k: torch.Tensor, v: torch.Tensor, mask: torch.Tensor | None, frame_patches: int,
+            p: float = 0.0, training: bool = False) -> torch.Tensor:
+    """One call masked with ``mask``, or frame by frame (:func:`frame_causal_attention`) when
+    ``frame_patches > 0``: the one place the two ways of the predictor's attention are chosen between."""
+    if frame_patches:
+        return frame_causal_attention(q, k, v, frame_patches, p=p, training=training)
+    return attention(q, k, v, mask, p=p, training=training)
+
+
 class Attention(nn.Module):
     def __init__(self, dim: int, heads: int, dim_head: int, dropout: float):
         super().__init__()
@@ -91,12 +100,8 @@ class Attention(nn.Module):
             k, v = F.linear(h, w_kv).chunk(2, dim=-1)
         else:
             q, k, v = self.to_qkv(h).chunk(3, dim=-1)
-        if frame_patches and not query_last:
-            out = frame_causal_attention(self._split(q), self._split(k), self._split(v), frame_patches,
-                                         p=self.dropout, training=self.training)
-        else:
-            out = attention(self._split(q), self._split(k), self._split(v), mask,
-                            p=self.dropout, training=self.training)  # (B, h, Nq, d)
+        out = _attend(self._split(q), self._split(k), self._split(v), mask, 0 if query_last else frame_patches,
+                      p=self.dropout, training=self.training)  # (B, h, Nq, d)
         b, _, n, _ = out.shape
         return self.to_out(out.transpose(1, 2).reshape(b, n, -1))
 
@@ -145,6 +150,11 @@ class CausalFramePredictor(nn.Module):
         mask = frame_causal_mask(num_frames, num_patches)
         self.register_buffer("mask", mask if causal else torch.ones_like(mask), persistent=False)
 
+    def _frame_patches(self, patches: int) -> int:
+        """``patches`` where the attention goes frame by frame (causal, at least
+        :data:`FRAMEWISE_MIN_PATCHES` a frame), else 0: one masked call."""
+        return patches if self.causal and patches >= FRAMEWISE_MIN_PATCHES else 0
+
     def forward(self, tokens: torch.Tensor, last_frame_only: bool = False) -> torch.Tensor:
         """``tokens`` ``(B, T, P, D)`` with ``T <= num_frames`` -> predictions ``(B, T, P, D)``.
 
@@ -159,7 +169,7 @@ class CausalFramePredictor(nn.Module):
         n = t * p
         x = self.emb_dropout(tokens.reshape(b, n, d) + self.pos_embedding[:, :n])
         mask = self.mask[:n, :n]
-        framewise = p if self.causal and p >= FRAMEWISE_MIN_PATCHES else 0
+        framewise = self._frame_patches(p)
         last = len(self.layers) - 1
         for i, (attn, ff) in enumerate(self.layers):
             if last_frame_only and i == last:
@@ -190,13 +200,7 @@ class CausalFramePredictor(nn.Module):
         xs = suffix.reshape(b * n, u * p, d) + self.pos_embedding[:, s * p : (s + u) * p]
         mask_p = self.mask[: s * p, : s * p]
         mask_s = self.mask[s * p : (s + u) * p, : (s + u) * p]
-        framewise = p >= FRAMEWISE_MIN_PATCHES  # as in forward: frame by frame, no mask
-
-        def masked(q, k, v, mask):
-            if framewise:
-                return frame_causal_attention(q, k, v, p)
-            return F.scaled_dot_product_attention(q, k, v, attn_mask=mask)
-
+        framewise = self._frame_patches(p)
         last = len(self.layers) - 1
         for i, (attn, ff) in enumerate(self.layers):
             qp, kp, vp = (attn._split(t) for t in attn.to_qkv(attn.norm(xp)).chunk(3, dim=-1))
@@ -208,10 +212,10 @@ class CausalFramePredictor(nn.Module):
                 xs = xs[:, -p:] + attn.to_out(out.transpose(1, 2).reshape(b * n, p, -1))
                 xs = xs + ff(xs)
                 break
-            out = masked(qs, k, v, mask_s)
+            out = _attend(qs, k, v, mask_s, framewise)
             xs = xs + attn.to_out(out.transpose(1, 2).reshape(b * n, u * p, -1))
             xs = xs + ff(xs)
-            out = masked(qp, kp, vp, mask_p)
+            out = _attend(qp, kp, vp, mask_p, framewise)
             xp = xp + attn.to_out(out.transpose(1, 2).reshape(b, s * p, -1))
             xp = xp + ff(xp)
         return self.norm(xs).view(b, n, p, d)
