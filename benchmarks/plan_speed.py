@@ -7,13 +7,17 @@ H = 3, CEM 64 samples x 2 iterations x horizon 5, random weights, one episode, f
 A "plan" is what one MPC step costs: encode the new observation (and the goal) once, then run
 the planner (``--planner``, default torchrl's CEMPlanner) in DinoWMEnv.
 
-In the same run it measures the dense matmul peak (large square matmuls, fp32 and bf16), so
-``fraction_of_matmul_peak`` = achieved plan FLOP/s / peak in the run's precision. With
+In the same run it measures the dense matmul peak (large square matmuls, fp32 and bf16), before
+and after the plans, and keeps the higher of the two, so ``fraction_of_matmul_peak`` = achieved
+plan FLOP/s / peak in the run's precision is not flattered by a slow moment. With
 ``--reference-style`` it also plans with the authors' costs (benchmarks/reference_style.py:
 explicit masked attention, every window slot predicted, the start image re-encoded for every
 sample and iteration) in fp32 on the same weights, and reports ``speedup_vs_reference_style``
-(ours in ``--precision`` vs reference style in fp32). ``peak_memory_bytes`` is ours (ru_maxrss on
-CPU, read before the reference run; torch.cuda.max_memory_allocated on CUDA).
+(best of ours in ``--precision`` vs best of the reference style in fp32). The timed plans of the
+two alternate, ours then the reference's, ``--repeats`` times: the JSON also gives each pair's
+ratio and their median, which a machine whose speed drifts during the run moves less.
+``peak_memory_bytes`` is ours (ru_maxrss on CPU, read after our warm-up plan and before any
+reference plan; torch.cuda.max_memory_allocated on CUDA).
 
     python benchmarks/plan_speed.py                       # anchor, fp32
     python benchmarks/plan_speed.py --precision bf16 --reference-style
@@ -35,6 +39,7 @@ import dataclasses  # noqa: E402
 import json  # noqa: E402
 import platform  # noqa: E402
 import resource  # noqa: E402
+import statistics  # noqa: E402
 import sys  # noqa: E402
 import time  # noqa: E402
 from pathlib import Path  # noqa: E402
@@ -219,11 +224,37 @@ def main(argv: list[str] | None = None) -> dict:
         reset(planner)
         return planner(plan_state())["action"]
 
+    peaks_before = matmul_peak(device, args.matmul_size or (8192 if device.type == "cuda" else 2048))
     if device.type == "cuda":
         torch.cuda.reset_peak_memory_stats(device)
     plan_flops = count_flops(plan)  # also the warm-up plan
-    plan_best, plan_mean = timed(plan, device, args.repeats, warmup=False)
     peak_bytes = peak_memory_bytes(device)  # ours only: read before anything else runs
+
+    reference, reference_plan = None, None  # the reference's timed plan, with --reference-style
+    if args.reference_style:
+        ref_env = ReferenceStyleEnv(model, low, high, encoder=encoder, device=device)
+        ref_planner = make_planner(args.planner, ref_env, options)
+        ref_env.start_pixels = frames[:, -1]  # re-encoded for every candidate of every rollout
+
+        @torch.no_grad()
+        def ref_plan():
+            reset(ref_planner)
+            return ref_planner(plan_state(ref_env))["action"]
+
+        if device.type == "cuda":
+            torch.cuda.reset_peak_memory_stats(device)
+        ref_flops = count_flops(ref_plan)  # also its warm-up plan
+        ref_peak_bytes = peak_memory_bytes(device)  # CPU: the process's peak so far (includes ours)
+        reference_plan = ref_plan
+
+    # Timed plans; with --reference-style ours and the reference's alternate, so that a machine
+    # whose speed drifts during the run (up to 2x here) moves both alike.
+    times, ref_times = [], []
+    for _ in range(args.repeats):
+        times.append(timed(plan, device, 1, warmup=False)[0])
+        if reference_plan is not None:
+            ref_times.append(timed(reference_plan, device, 1, warmup=False)[0])
+    plan_best, plan_mean = min(times), sum(times) / len(times)
 
     forward_stats = {}
     if not args.no_forward:
@@ -243,34 +274,27 @@ def main(argv: list[str] | None = None) -> dict:
     if args.precision == "bf16":
         fidelity = bf16_fidelity(env, plan_state(), args.samples, args.horizon, top_k)
 
-    peaks = matmul_peak(device, args.matmul_size or (8192 if device.type == "cuda" else 2048))
+    # The peak is measured before and after the plans and the higher kept: a slow moment of the
+    # machine would otherwise lower the peak and flatter the fraction of it.
+    peaks_after = matmul_peak(device, args.matmul_size or (8192 if device.type == "cuda" else 2048))
+    peaks = {k: max(peaks_before[k], peaks_after[k]) for k in peaks_before}
     peak = peaks[args.precision]
     achieved = plan_flops / plan_best
 
-    reference = None
-    if args.reference_style:
-        ref_env = ReferenceStyleEnv(model, low, high, encoder=encoder, device=device)
-        ref_planner = make_planner(args.planner, ref_env, options)
-        ref_env.start_pixels = frames[:, -1]  # re-encoded for every candidate of every rollout
-
-        @torch.no_grad()
-        def ref_plan():
-            reset(ref_planner)
-            return ref_planner(plan_state(ref_env))["action"]
-
-        if device.type == "cuda":
-            torch.cuda.reset_peak_memory_stats(device)
-        ref_flops = count_flops(ref_plan)
-        ref_best, ref_mean = timed(ref_plan, device, args.repeats, warmup=False)
+    pairs = None
+    if reference_plan is not None:
+        ref_best = min(ref_times)
+        pairs = [r / o for o, r in zip(times, ref_times)]
         reference = {
             "precision": "fp32",
             "seconds_per_plan": round(ref_best, 3),
-            "seconds_per_plan_mean": round(ref_mean, 3),
+            "seconds_per_plan_mean": round(sum(ref_times) / len(ref_times), 3),
+            "seconds_per_plan_all": [round(t, 3) for t in ref_times],
             "flops_per_plan": ref_flops,
             "achieved_flops": round(ref_flops / ref_best),
             "fraction_of_matmul_peak": round(ref_flops / ref_best / peaks["fp32"], 4),
             # CPU: the process's peak so far (includes ours); CUDA: this run alone
-            "peak_memory_bytes": peak_memory_bytes(device),
+            "peak_memory_bytes": ref_peak_bytes,
         }
 
     result = {
@@ -279,19 +303,24 @@ def main(argv: list[str] | None = None) -> dict:
                    "predictor_params_M": round(sum(p.numel() for p in model.predictor.parameters()) / 1e6, 2)},
         "seconds_per_plan": round(plan_best, 3),
         "seconds_per_plan_mean": round(plan_mean, 3),
+        "seconds_per_plan_all": [round(t, 3) for t in times],
         "seconds_per_plan_per_episode": round(plan_best / e, 3),
         "flops_per_plan": plan_flops,
         "plan_tflop": round(plan_flops / 1e12, 3),
         "achieved_flops": round(achieved),
         "matmul_peak_flops": round(peak),
         "matmul_peak_flops_by_precision": {k: round(v) for k, v in peaks.items()},
+        "matmul_peak_flops_before_after": {k: [round(peaks_before[k]), round(peaks_after[k])] for k in peaks},
         "fraction_of_matmul_peak": round(achieved / peak, 4),
         "peak_memory_bytes": peak_bytes,
         "peak_memory_source": "torch.cuda.max_memory_allocated" if device.type == "cuda" else "ru_maxrss",
         **forward_stats,
         "bf16_fidelity": fidelity,
         "reference_style": reference,
-        "speedup_vs_reference_style": round(reference["seconds_per_plan"] / plan_best, 3) if reference else None,
+        "speedup_vs_reference_style": round(min(ref_times) / plan_best, 3) if reference else None,
+        # each alternating pair's reference seconds over ours, and their median
+        "speedup_vs_reference_style_pairs": [round(x, 3) for x in pairs] if pairs else None,
+        "speedup_vs_reference_style_median_pair": round(statistics.median(pairs), 3) if pairs else None,
         "flops_ratio_reference_over_ours": round(reference["flops_per_plan"] / plan_flops, 3) if reference else None,
         "machine": {"device": str(device), "malloc_tuned": malloc_tuned(), "torch": torch.__version__,
                     "threads": torch.get_num_threads(), "cpu": platform.processor() or platform.machine(),

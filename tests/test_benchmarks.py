@@ -39,6 +39,12 @@ def test_plan_speed_prints_json(capsys):
         assert out[key] > 0, key
     assert out["speedup_vs_reference_style"] > 0
     assert out["reference_style"]["flops_per_plan"] > out["flops_per_plan"]  # it does strictly more work
+    # the timed plans alternate: one ratio per pair, and the best-of ratio is the ratio of the bests
+    assert len(out["speedup_vs_reference_style_pairs"]) == len(out["seconds_per_plan_all"]) == 1
+    assert out["speedup_vs_reference_style_median_pair"] > 0
+    assert out["speedup_vs_reference_style"] == out["speedup_vs_reference_style_pairs"][0]
+    # the peak kept is the higher of the measurements before and after the plans
+    assert out["matmul_peak_flops"] == max(out["matmul_peak_flops_before_after"]["bf16"])
 
 
 def test_plan_speed_takes_a_max_batch_and_refuses_a_negative_one(capsys):
