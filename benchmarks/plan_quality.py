@@ -6,7 +6,10 @@ final latent distance to the goal, averaged over the states), the seconds and th
 target is the final cost TorchRL's ``CEMPlanner`` reaches at the anchor config (64 samples x 2
 iterations x horizon 5); per planner, ``seconds_to_match_cem`` is the seconds of the smallest
 budget in the sweep whose cost is at most that target (null if none), and
-``speedup_at_equal_cost`` = CEM-anchor seconds / ``seconds_to_match_cem``.
+``speedup_at_equal_cost`` = CEM-anchor seconds / ``seconds_to_match_cem``. The anchor is timed
+before and after the sweep, and its seconds are the mean of the two (``--no-anchor-after``: the
+first only), so that a machine whose speed drifts during the run moves both sides alike;
+``flops_speedup_at_equal_cost`` is the same ratio in FLOPs, which does not depend on the machine.
 
 States:
 * default: the model itself (random weights) from random start latents; each goal is where a
@@ -157,7 +160,9 @@ def checkpoint_states(args, generator, device):
     return env, state, wm_cfg
 
 
-def run_one(env, state, name, options, seed, top_k, device):
+def run_one(env, state, name, options, seed, top_k, device, count=True):
+    """One planner at one budget: FLOPs (a counted warm-up plan, unless ``count=False``), then
+    one timed plan and its final cost."""
     planner = make_planner(name, env, options)
 
     def plan():
@@ -168,7 +173,7 @@ def run_one(env, state, name, options, seed, top_k, device):
             planner(state)
         return planner.last_plan if hasattr(planner, "last_plan") else record.cem_plan(top_k)
 
-    flops = count_flops(plan)  # also warms the allocator up
+    flops = count_flops(plan) if count else None  # also warms the allocator up
     t = time.perf_counter()
     plan_actions = plan()
     if device.type == "cuda":
@@ -193,6 +198,8 @@ def build_parser():
     p.add_argument("--top-k", type=int, default=None, help="default: samples // 10, at least 2")
     p.add_argument("--horizon", type=int, default=5)
     p.add_argument("--anchor-iterations", type=int, default=2, help="CEM iterations of the anchor target")
+    p.add_argument("--no-anchor-after", dest="anchor_after", action="store_false",
+                   help="do not time the anchor again after the sweep (its seconds are then the first timing's)")
     p.add_argument("--emb-dim", type=int, default=384)
     p.add_argument("--num-patches", type=int, default=DEFAULTS["num_patches"], help="anchor: 64")
     p.add_argument("--history", type=int, default=3)
@@ -246,12 +253,25 @@ def main(argv: list[str] | None = None) -> dict:
             rows.append(row)
             print(json.dumps(row), flush=True)
         runs += rows
+    anchor_seconds = [anchor["seconds"]]
+    if args.anchor_after:
+        # the anchor timed again after the sweep: a machine whose speed drifts during the run
+        # (up to 2x here) then moves the anchor's seconds as it moved the planners'
+        again = run_one(env, state, "cem", options("cem", args.anchor_iterations, anchor=True), args.seed, top_k,
+                        device, count=False)
+        print(json.dumps({"anchor_after": again}), flush=True)
+        anchor_seconds.append(again["seconds"])
+    anchor_time = sum(anchor_seconds) / len(anchor_seconds)
+    for name in planners:
+        rows = [r for r in runs if r["planner"] == name]
         match = next((r for r in rows if r["final_cost"] <= anchor["final_cost"]), None)
         summary[name] = {
             "seconds_to_match_cem": match["seconds"] if match else None,
             "flops_to_match_cem": match["flops"] if match else None,
             "iterations_to_match_cem": match["iterations"] if match else None,
-            "speedup_at_equal_cost": round(anchor["seconds"] / match["seconds"], 3) if match else None,
+            # the anchor's seconds: the mean of its timings before and after the sweep
+            "speedup_at_equal_cost": round(anchor_time / match["seconds"], 3) if match else None,
+            "flops_speedup_at_equal_cost": round(anchor["flops"] / match["flops"], 3) if match else None,
             "best_final_cost": min(r["final_cost"] for r in rows),
         }
     defaults = not args.checkpoint and all(getattr(args, k) == v for k, v in DEFAULTS.items())
@@ -265,7 +285,8 @@ def main(argv: list[str] | None = None) -> dict:
                    "gpu": torch.cuda.get_device_name(device) if device.type == "cuda" else None},
         "initial_cost": float(state["goal_distance"].mean()),
         "known_sequence_cost": float(final_cost(env, state, known).mean()),
-        "cem_anchor": {k: anchor[k] for k in ("iterations", "seconds", "flops", "final_cost")},
+        "cem_anchor": {**{k: anchor[k] for k in ("iterations", "seconds", "flops", "final_cost")},
+                       "seconds_before_after": anchor_seconds, "seconds_mean": round(anchor_time, 4)},
         "planners": summary,
         "runs": [{k: r[k] for k in ("planner", "iterations", "seconds", "flops", "final_cost")} for r in runs],
     }

@@ -67,14 +67,20 @@ def test_plan_quality_prints_json(capsys):
     for entry in out["planners"].values():
         assert {"seconds_to_match_cem", "speedup_at_equal_cost"} <= set(entry)
     assert out["planners"]["cem"]["speedup_at_equal_cost"] is not None  # cem matches its own anchor cost
+    # the anchor is timed before and after the sweep, and the speedup divides their mean
+    anchor, cem = out["cem_anchor"], out["planners"]["cem"]
+    assert len(anchor["seconds_before_after"]) == 2
+    assert anchor["seconds_mean"] == pytest.approx(sum(anchor["seconds_before_after"]) / 2, abs=1e-4)
+    assert cem["flops_speedup_at_equal_cost"] == pytest.approx(anchor["flops"] / cem["flops_to_match_cem"], rel=1e-3)
 
 
 def test_plan_quality_passes_options_to_one_planner(capsys):
     tiny = ["--budgets", "2", "--states", "2", "--samples", "8", "--horizon", "2", "--emb-dim", "8",
             "--num-patches", "4", "--depth", "1", "--heads", "2", "--dim-head", "4", "--mlp-dim", "16"]
     module = load("plan_quality")
-    module.main(tiny + ["--planners", "mppi"])
+    module.main(tiny + ["--planners", "mppi", "--no-anchor-after"])
     plain = last_json(capsys)
+    assert len(plain["cem_anchor"]["seconds_before_after"]) == 1
     module.main(tiny + ["--planners", "mppi", "--option", "mppi.temperature_scale=reward", "--option", "mppi.update_std=false"])
     other = last_json(capsys)
     assert other["config"]["planner_options"] == {"mppi": {"temperature_scale": "reward", "update_std": False}}
