@@ -78,23 +78,42 @@ class Dropout(nn.Dropout):
         return dropout(input, self.p, self.training)
 
 
+def _needs_grad(*tensors: torch.Tensor) -> bool:
+    return torch.is_grad_enabled() and any(t.requires_grad for t in tensors)
+
+
 def attention(q: torch.Tensor, k: torch.Tensor, v: torch.Tensor, mask: torch.Tensor | None,
               p: float = 0.0, training: bool = False) -> torch.Tensor:
     """``softmax(q k^T / sqrt(d) masked) v`` with dropout ``p`` on the attention weights in training.
 
     ``q`` ``(B, h, Nq, d)``, ``k``/``v`` ``(B, h, Nk, d)``, ``mask`` boolean ``(Nq, Nk)`` (True:
-    attend) or None. Without dropout, or off CPU, this is torch's fused
-    ``scaled_dot_product_attention``; with dropout on CPU the weights are formed explicitly and
-    dropped with :func:`dropout` (torch's CPU attention dropout costs 7x its dropout-free call).
+    attend) or None. Off CPU this is torch's fused ``scaled_dot_product_attention``. On CPU the
+    weights are formed explicitly (two matmuls and a softmax) in two cases where torch's CPU
+    kernels are slow, and the fused call is kept otherwise:
+
+    * dropout in training: the weights are dropped with :func:`dropout` (torch's CPU attention
+      dropout costs 7x its dropout-free call);
+    * bf16 inputs whose gradient is needed (GD planning, bf16 training): the fused kernel's
+      backward ran 2-3x slower than the explicit form's (``benchmarks/attention_speed.py
+      --backward``), and it was 44 % of a bf16 GD plan at the anchor. The softmax of this case
+      runs in fp32, as the fused kernel's does.
 
     Examples:
         >>> q = torch.randn(2, 1, 3, 4)
         >>> torch.allclose(attention(q, q, q, None), F.scaled_dot_product_attention(q, q, q), atol=1e-6)
         True
+        >>> qb = q.bfloat16().requires_grad_()
+        >>> out = attention(qb, qb, qb, None)  # the explicit form, softmax in fp32
+        >>> out.dtype, torch.allclose(out.float(), F.scaled_dot_product_attention(q, q, q), atol=0.05)
+        (torch.bfloat16, True)
     """
-    if not training or p == 0 or q.device.type != "cpu":
+    dropping = training and p > 0
+    cpu = q.device.type == "cpu"
+    low_precision_grad = q.dtype == torch.bfloat16 and _needs_grad(q, k, v)
+    if not cpu or not (dropping or low_precision_grad):
         return F.scaled_dot_product_attention(q, k, v, attn_mask=mask, dropout_p=p if training else 0.0)
     scores = (q @ k.transpose(-2, -1)) * q.shape[-1] ** -0.5
     if mask is not None:
         scores = scores.masked_fill(~mask, float("-inf"))
-    return dropout(scores.softmax(dim=-1), p, training=True) @ v
+    weights = scores.float().softmax(dim=-1).to(v.dtype) if low_precision_grad else scores.softmax(dim=-1)
+    return dropout(weights, p, training=dropping) @ v

@@ -208,7 +208,7 @@ class CausalFramePredictor(nn.Module):
             k = torch.cat([kp.repeat_interleave(n, dim=0), ks], dim=2)
             v = torch.cat([vp.repeat_interleave(n, dim=0), vs], dim=2)
             if i == last:  # only the last frame's queries matter; they attend to everything
-                out = F.scaled_dot_product_attention(qs[:, :, -p:], k, v)
+                out = attention(qs[:, :, -p:], k, v, None)
                 xs = xs[:, -p:] + attn.to_out(out.transpose(1, 2).reshape(b * n, p, -1))
                 xs = xs + ff(xs)
                 break
