@@ -8,7 +8,14 @@ This script times both on the same inputs, in inference (the planners' forward) 
 a fixed number of tokens per call, and checks that they agree. Prints one line per size, then one
 JSON object on the last line.
 
+``--backward`` adds, per size, bf16 forward + backward without dropout (GD planning's case, and
+bf16 training's without dropout) in the predictor's form (frame by frame from
+``FRAMEWISE_MIN_PATCHES``, else one masked call): torch's fused kernel against the library's
+``attention``, which on CPU takes the explicit form with an fp32 softmax for bf16 inputs that
+need gradients (``dinowm_rl.models.dropout.attention``), with the largest gradient difference.
+
     python benchmarks/attention_speed.py
+    python benchmarks/attention_speed.py --backward --patches 16,64,196
     python benchmarks/attention_speed.py --patches 1,16,196 --tokens 4704 --device cuda
 """
 from __future__ import annotations
@@ -19,6 +26,7 @@ import sys
 from pathlib import Path
 
 import torch
+import torch.nn.functional as F
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))  # train_speed.py, also when imported by tests
 
@@ -35,8 +43,42 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--dim-head", type=int, default=64)
     p.add_argument("--tokens", type=int, default=4704, help="batch x frames x patches of each call (about constant)")
     p.add_argument("--repeats", type=int, default=5, help="timed calls of each (after one warm-up); the median")
+    p.add_argument("--backward", action="store_true",
+                   help="also time bf16 forward + backward without dropout: torch's fused kernel against ours")
     p.add_argument("--device", default="cpu")
     return p
+
+
+def predictor_form(attend, q, k, v, patches: int, mask: torch.Tensor) -> torch.Tensor:
+    """The predictor's attention with ``attend(q, k, v, mask)`` as the kernel: frame by frame
+    (as ``frame_causal_attention``) from ``FRAMEWISE_MIN_PATCHES`` patches a frame, else one masked call."""
+    if patches < FRAMEWISE_MIN_PATCHES:
+        return attend(q, k, v, mask)
+    return torch.cat([attend(q[..., s : s + patches, :], k[..., : s + patches, :], v[..., : s + patches, :], None)
+                      for s in range(0, q.shape[-2], patches)], dim=-2)
+
+
+def fused(q, k, v, mask):
+    return F.scaled_dot_product_attention(q, k, v, attn_mask=mask)
+
+
+def backward_row(q, k, v, patches: int, mask: torch.Tensor, repeats: int, device: torch.device) -> dict:
+    """bf16 forward + backward of the predictor's form, torch's fused kernel against ours."""
+    inputs = [t.to(torch.bfloat16).requires_grad_() for t in (q, k, v)]
+    grad_out = torch.randn_like(inputs[0])
+    grads = {}
+
+    def step(kernel, name):
+        def run():
+            out = predictor_form(kernel, *inputs, patches, mask)
+            grads[name] = torch.autograd.grad(out, inputs, grad_out)
+        return run
+
+    seconds = {name: median_seconds(step(kernel, name), repeats, device)
+               for name, kernel in (("fused", fused), ("ours", attention))}
+    diff = max((a.float() - b.float()).abs().max().item() for a, b in zip(grads["fused"], grads["ours"]))
+    return {"backward_bf16_fused_s": seconds["fused"], "backward_bf16_ours_s": seconds["ours"],
+            "backward_bf16_speedup": seconds["fused"] / seconds["ours"], "backward_bf16_max_grad_difference": diff}
 
 
 def median_seconds(fn, repeats: int, device: torch.device) -> float:
@@ -78,6 +120,11 @@ def main(argv: list[str] | None = None) -> dict:
               f"{infer[1] * 1e3:8.2f} ms frame by frame ({row['inference_speedup']:.2f}x); training "
               f"{trained[0] * 1e3:8.2f} / {trained[1] * 1e3:8.2f} ms ({row['training_speedup']:.2f}x); "
               f"max |difference| {diff:.1e}", file=sys.stderr)
+        if args.backward:
+            row.update(backward_row(q, k, v, patches, mask, args.repeats, device))
+            print(f"  bf16 forward + backward: fused {row['backward_bf16_fused_s'] * 1e3:8.2f} ms, ours "
+                  f"{row['backward_bf16_ours_s'] * 1e3:8.2f} ms ({row['backward_bf16_speedup']:.2f}x); max |grad "
+                  f"difference| {row['backward_bf16_max_grad_difference']:.1e}", file=sys.stderr)
     result = {"frames": args.frames, "heads": args.heads, "dim_head": args.dim_head, "tokens": args.tokens,
               "device": str(device), "threads": torch.get_num_threads(), "torch": torch.__version__,
               "framewise_min_patches": FRAMEWISE_MIN_PATCHES, "rows": rows}

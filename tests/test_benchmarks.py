@@ -209,14 +209,15 @@ def test_train_speed_reference_step_counts_the_authors_work(capsys):
 
 def test_attention_speed_prints_json_and_both_ways_agree(capsys):
     out = load("attention_speed").main(["--patches", "1,32", "--tokens", "192", "--heads", "2", "--dim-head", "4",
-                                        "--repeats", "1"])
+                                        "--repeats", "1", "--backward"])
     assert last_json(capsys) == json.loads(json.dumps(out))
     assert [row["patches"] for row in out["rows"]] == [1, 32]
     assert [row["predictor_uses_framewise"] for row in out["rows"]] == [False, True]  # FRAMEWISE_MIN_PATCHES = 32
     for row in out["rows"]:
         assert row["max_abs_difference"] < 1e-5 and row["batch"] * 3 * row["patches"] <= 192
         assert min(row["inference_masked_s"], row["inference_framewise_s"], row["training_masked_s"],
-                   row["training_framewise_s"]) > 0
+                   row["training_framewise_s"], row["backward_bf16_fused_s"], row["backward_bf16_ours_s"]) > 0
+        assert row["backward_bf16_max_grad_difference"] < 0.05  # bf16 rounding, not a different function
 
 
 def test_reference_predictor_trains_like_ours():

@@ -3,6 +3,7 @@ import pytest
 import torch
 import torch.nn.functional as F
 
+import dinowm_rl.models.dropout as dropout_module
 from dinowm_rl.models.dropout import Dropout, attention, drop_threshold, dropout, keep_mask
 from dinowm_rl.models.predictor import CausalFramePredictor
 
@@ -58,6 +59,31 @@ def test_explicit_attention_path_equals_fused_attention():
     assert drop_threshold(1e-9) == 0
     assert torch.allclose(attention(q, k, v, mask, p=1e-9, training=True), fused, atol=1e-5)
     assert torch.allclose(attention(q, k, v, mask, p=0.5, training=False), fused, atol=1e-6)
+
+
+def test_bf16_attention_with_gradients_takes_the_explicit_form_and_matches_fp32(monkeypatch):
+    """bf16 inputs that need gradients (GD planning) skip torch's fused CPU kernel, whose backward
+    is slow; values and gradients stay within bf16 rounding of fp32's, the mask included. fp32,
+    and bf16 without gradients, keep the fused call."""
+    torch.manual_seed(0)
+    q32, k32, v32 = (torch.randn(2, 2, 6, 8, requires_grad=True) for _ in range(3))
+    mask = torch.ones(6, 6, dtype=torch.bool).tril()
+    reference = F.scaled_dot_product_attention(q32, k32, v32, attn_mask=mask)
+    grads32 = torch.autograd.grad(reference.square().sum(), (q32, k32, v32))
+    calls = []
+    fused = dropout_module.F.scaled_dot_product_attention
+    monkeypatch.setattr(dropout_module.F, "scaled_dot_product_attention", lambda *a, **kw: calls.append(1) or fused(*a, **kw))
+    qb, kb, vb = (t.detach().bfloat16().requires_grad_() for t in (q32, k32, v32))
+    out = attention(qb, kb, vb, mask)
+    assert calls == [] and out.dtype == torch.bfloat16
+    assert torch.allclose(out.float(), reference, atol=0.03)
+    grads = torch.autograd.grad(out.float().square().sum(), (qb, kb, vb))
+    for g, g32 in zip(grads, grads32):
+        assert torch.allclose(g.float(), g32, atol=0.05 * g32.abs().max().item())
+    with torch.no_grad():
+        attention(qb, kb, vb, mask)
+    attention(q32, k32, v32, mask)
+    assert len(calls) == 2  # no gradients, or fp32: the fused call
 
 
 def test_attention_dropout_respects_the_mask():
