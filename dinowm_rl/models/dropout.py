@@ -93,10 +93,11 @@ def attention(q: torch.Tensor, k: torch.Tensor, v: torch.Tensor, mask: torch.Ten
 
     * dropout in training: the weights are dropped with :func:`dropout` (torch's CPU attention
       dropout costs 7x its dropout-free call);
-    * bf16 inputs whose gradient is needed (GD planning, bf16 training): the fused kernel's
-      backward ran 2-3x slower than the explicit form's (``benchmarks/attention_speed.py
-      --backward``), and it was 44 % of a bf16 GD plan at the anchor. The softmax of this case
-      runs in fp32, as the fused kernel's does.
+    * bf16 inputs whose gradient is needed (GD planning, bf16 training): forward and backward
+      with the fused kernel ran 4.9x / 2.1x / 1.3x slower than the explicit form at 16 / 64 / 196
+      patches a frame on 2 CPU cores (``benchmarks/attention_speed.py --backward``), and it was
+      44 % of a bf16 GD plan at the anchor. The softmax of this case runs in fp32, as the fused
+      kernel's does.
 
     Examples:
         >>> q = torch.randn(2, 1, 3, 4)
