@@ -262,3 +262,18 @@ def test_iris_generate_speed_prints_json(capsys):
     assert last_json(capsys) == json.loads(json.dumps(out))
     assert set(out["seconds_per_step"]) == {"shared_history", "distinct_histories", "no_cache"}
     assert out["rows"] == 6 and all(s > 0 for s in out["seconds_per_step"].values())
+
+
+def test_flop_count_includes_the_fused_cpu_attention_backward():
+    """GD's FLOPs in fp32: torch's counter knows neither CPU fused-attention op; both are registered."""
+    from torch.utils.flop_counter import sdpa_backward_flop_count, sdpa_flop_count
+    q, k, v = (torch.randn(2, 2, 8, 4, requires_grad=True) for _ in range(3))
+
+    def forward_backward():
+        out = torch.nn.functional.scaled_dot_product_attention(q, k, v)
+        torch.autograd.grad(out.sum(), (q, k, v))
+
+    forward = sdpa_flop_count(q.shape, k.shape, v.shape)
+    assert count_flops(forward_backward) == forward + sdpa_backward_flop_count(q.shape, q.shape, k.shape, v.shape)
+    with torch.no_grad():
+        assert count_flops(lambda: torch.nn.functional.scaled_dot_product_attention(q, k, v)) == forward

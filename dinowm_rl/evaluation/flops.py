@@ -8,15 +8,23 @@ from __future__ import annotations
 
 import torch
 from torch.utils._python_dispatch import TorchDispatchMode
-from torch.utils.flop_counter import flop_registry, register_flop_formula, sdpa_flop_count
+from torch.utils.flop_counter import flop_registry, register_flop_formula, sdpa_backward_flop_count, sdpa_flop_count
 
-# FlopCounterMode knows the CUDA fused-attention ops but not the CPU one: count it the same way.
+# FlopCounterMode knows the CUDA fused-attention ops but not the CPU ones (forward and backward):
+# count them the same way.
 if not hasattr(torch.ops.aten._scaled_dot_product_flash_attention_for_cpu, "_dinowm_flops"):
     @register_flop_formula(torch.ops.aten._scaled_dot_product_flash_attention_for_cpu, get_raw=True)
     def _cpu_flash_attention_flops(query, key, value, *args, out_val=None, **kwargs):
         return sdpa_flop_count(query.shape, key.shape, value.shape)
 
     torch.ops.aten._scaled_dot_product_flash_attention_for_cpu._dinowm_flops = True
+
+if not hasattr(torch.ops.aten._scaled_dot_product_flash_attention_for_cpu_backward, "_dinowm_flops"):
+    @register_flop_formula(torch.ops.aten._scaled_dot_product_flash_attention_for_cpu_backward, get_raw=True)
+    def _cpu_flash_attention_backward_flops(grad_out, query, key, value, *args, out_val=None, **kwargs):
+        return sdpa_backward_flop_count(grad_out.shape, query.shape, key.shape, value.shape)
+
+    torch.ops.aten._scaled_dot_product_flash_attention_for_cpu_backward._dinowm_flops = True
 
 
 class FlopCount(TorchDispatchMode):
