@@ -31,7 +31,8 @@ import torch.nn.functional as F
 sys.path.insert(0, str(Path(__file__).resolve().parent))  # train_speed.py, also when imported by tests
 
 from dinowm_rl.models.dropout import attention  # noqa: E402
-from dinowm_rl.models.predictor import FRAMEWISE_MIN_PATCHES, frame_causal_attention, frame_causal_mask  # noqa: E402
+from dinowm_rl.models.predictor import (FRAMEWISE_MIN_PATCHES, frame_causal_attention, frame_causal_mask,  # noqa: E402
+                                        framewise_patches, predictor_attention)
 from train_speed import median, timed_step  # noqa: E402
 
 
@@ -49,28 +50,21 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-def predictor_form(attend, q, k, v, patches: int, mask: torch.Tensor) -> torch.Tensor:
-    """The predictor's attention with ``attend(q, k, v, mask)`` as the kernel: frame by frame
-    (as ``frame_causal_attention``) from ``FRAMEWISE_MIN_PATCHES`` patches a frame, else one masked call."""
-    if patches < FRAMEWISE_MIN_PATCHES:
-        return attend(q, k, v, mask)
-    return torch.cat([attend(q[..., s : s + patches, :], k[..., : s + patches, :], v[..., : s + patches, :], None)
-                      for s in range(0, q.shape[-2], patches)], dim=-2)
-
-
-def fused(q, k, v, mask):
+def fused(q, k, v, mask, p=0.0, training=False):
+    """torch's fused kernel, whatever the inputs (no dropout)."""
     return F.scaled_dot_product_attention(q, k, v, attn_mask=mask)
 
 
 def backward_row(q, k, v, patches: int, mask: torch.Tensor, repeats: int, device: torch.device) -> dict:
-    """bf16 forward + backward of the predictor's form, torch's fused kernel against ours."""
+    """bf16 forward + backward of the predictor's form (``predictor_attention``, frame by frame
+    where ``framewise_patches`` says so), torch's fused kernel against ours."""
     inputs = [t.to(torch.bfloat16).requires_grad_() for t in (q, k, v)]
     grad_out = torch.randn_like(inputs[0])
     grads = {}
 
     def step(kernel, name):
         def run():
-            out = predictor_form(kernel, *inputs, patches, mask)
+            out = predictor_attention(*inputs, mask, framewise_patches(patches), kernel=kernel)
             grads[name] = torch.autograd.grad(out, inputs, grad_out)
         return run
 

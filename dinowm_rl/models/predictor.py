@@ -36,8 +36,19 @@ def frame_causal_mask(num_frames: int, num_patches: int, device=None) -> torch.T
 FRAMEWISE_MIN_PATCHES = 32
 
 
+def framewise_patches(patches: int, causal: bool = True) -> int:
+    """``patches`` where the predictor's attention goes frame by frame (causal, at least
+    :data:`FRAMEWISE_MIN_PATCHES` a frame), else 0: one masked call.
+
+    Examples:
+        >>> framewise_patches(64), framewise_patches(16), framewise_patches(64, causal=False)
+        (64, 0, 0)
+    """
+    return patches if causal and patches >= FRAMEWISE_MIN_PATCHES else 0
+
+
 def frame_causal_attention(q: torch.Tensor, k: torch.Tensor, v: torch.Tensor, patches: int, p: float = 0.0,
-                           training: bool = False) -> torch.Tensor:
+                           training: bool = False, kernel=attention) -> torch.Tensor:
     """Attention under :func:`frame_causal_mask`, computed frame by frame.
 
     The queries of frame ``t`` attend, unmasked, to the keys of frames ``<= t``: the same result as
@@ -46,7 +57,8 @@ def frame_causal_attention(q: torch.Tensor, k: torch.Tensor, v: torch.Tensor, pa
     mask rules out. ``q`` ``(B, h, Tq * patches, d)`` are the queries of the *last* ``Tq`` frames of
     the ``Tk >= Tq`` frames of ``k``, ``v`` ``(B, h, Tk * patches, d)`` (``Tq = Tk`` in a window's
     own attention; fewer when earlier frames' keys come from a shared prefix). Dropout ``p`` on the
-    attention weights in training, as :func:`~dinowm_rl.models.dropout.attention`.
+    attention weights in training. ``kernel(q, k, v, mask, p=, training=)`` computes each frame's
+    attention: :func:`~dinowm_rl.models.dropout.attention` unless a benchmark passes another.
 
     Examples:
         >>> q, k, v = torch.randn(3, 2, 2, 6, 4).unbind(0)
@@ -61,18 +73,19 @@ def frame_causal_attention(q: torch.Tensor, k: torch.Tensor, v: torch.Tensor, pa
         raise ValueError(f"frame_causal_attention needs whole frames of {patches} patches, the queries' the last of "
                          f"the keys', got {nq} queries and {nk} keys")
     first = nk - nq  # keys before the first query's frame
-    return torch.cat([attention(q[..., s : s + patches, :], k[..., : first + s + patches, :],
-                                v[..., : first + s + patches, :], None, p=p, training=training)
+    return torch.cat([kernel(q[..., s : s + patches, :], k[..., : first + s + patches, :],
+                             v[..., : first + s + patches, :], None, p=p, training=training)
                       for s in range(0, nq, patches)], dim=-2)
 
 
-def _attend(q: torch.Tensor, k: torch.Tensor, v: torch.Tensor, mask: torch.Tensor | None, frame_patches: int,
-            p: float = 0.0, training: bool = False) -> torch.Tensor:
+def predictor_attention(q: torch.Tensor, k: torch.Tensor, v: torch.Tensor, mask: torch.Tensor | None,
+                        frame_patches: int, p: float = 0.0, training: bool = False, kernel=attention) -> torch.Tensor:
     """One call masked with ``mask``, or frame by frame (:func:`frame_causal_attention`) when
-    ``frame_patches > 0``: the one place the two ways of the predictor's attention are chosen between."""
+    ``frame_patches > 0`` (:func:`framewise_patches`): the one place the two ways of the predictor's
+    attention are chosen between. ``kernel`` as in :func:`frame_causal_attention`."""
     if frame_patches:
-        return frame_causal_attention(q, k, v, frame_patches, p=p, training=training)
-    return attention(q, k, v, mask, p=p, training=training)
+        return frame_causal_attention(q, k, v, frame_patches, p=p, training=training, kernel=kernel)
+    return kernel(q, k, v, mask, p=p, training=training)
 
 
 class Attention(nn.Module):
@@ -100,8 +113,8 @@ class Attention(nn.Module):
             k, v = F.linear(h, w_kv).chunk(2, dim=-1)
         else:
             q, k, v = self.to_qkv(h).chunk(3, dim=-1)
-        out = _attend(self._split(q), self._split(k), self._split(v), mask, 0 if query_last else frame_patches,
-                      p=self.dropout, training=self.training)  # (B, h, Nq, d)
+        out = predictor_attention(self._split(q), self._split(k), self._split(v), mask,
+                                  0 if query_last else frame_patches, p=self.dropout, training=self.training)
         b, _, n, _ = out.shape
         return self.to_out(out.transpose(1, 2).reshape(b, n, -1))
 
@@ -150,11 +163,6 @@ class CausalFramePredictor(nn.Module):
         mask = frame_causal_mask(num_frames, num_patches)
         self.register_buffer("mask", mask if causal else torch.ones_like(mask), persistent=False)
 
-    def _frame_patches(self, patches: int) -> int:
-        """``patches`` where the attention goes frame by frame (causal, at least
-        :data:`FRAMEWISE_MIN_PATCHES` a frame), else 0: one masked call."""
-        return patches if self.causal and patches >= FRAMEWISE_MIN_PATCHES else 0
-
     def forward(self, tokens: torch.Tensor, last_frame_only: bool = False) -> torch.Tensor:
         """``tokens`` ``(B, T, P, D)`` with ``T <= num_frames`` -> predictions ``(B, T, P, D)``.
 
@@ -169,7 +177,7 @@ class CausalFramePredictor(nn.Module):
         n = t * p
         x = self.emb_dropout(tokens.reshape(b, n, d) + self.pos_embedding[:, :n])
         mask = self.mask[:n, :n]
-        framewise = self._frame_patches(p)
+        framewise = framewise_patches(p, self.causal)
         last = len(self.layers) - 1
         for i, (attn, ff) in enumerate(self.layers):
             if last_frame_only and i == last:
@@ -200,7 +208,7 @@ class CausalFramePredictor(nn.Module):
         xs = suffix.reshape(b * n, u * p, d) + self.pos_embedding[:, s * p : (s + u) * p]
         mask_p = self.mask[: s * p, : s * p]
         mask_s = self.mask[s * p : (s + u) * p, : (s + u) * p]
-        framewise = self._frame_patches(p)
+        framewise = framewise_patches(p, self.causal)
         last = len(self.layers) - 1
         for i, (attn, ff) in enumerate(self.layers):
             qp, kp, vp = (attn._split(t) for t in attn.to_qkv(attn.norm(xp)).chunk(3, dim=-1))
@@ -212,10 +220,10 @@ class CausalFramePredictor(nn.Module):
                 xs = xs[:, -p:] + attn.to_out(out.transpose(1, 2).reshape(b * n, p, -1))
                 xs = xs + ff(xs)
                 break
-            out = _attend(qs, k, v, mask_s, framewise)
+            out = predictor_attention(qs, k, v, mask_s, framewise)
             xs = xs + attn.to_out(out.transpose(1, 2).reshape(b * n, u * p, -1))
             xs = xs + ff(xs)
-            out = _attend(qp, kp, vp, mask_p, framewise)
+            out = predictor_attention(qp, kp, vp, mask_p, framewise)
             xp = xp + attn.to_out(out.transpose(1, 2).reshape(b, s * p, -1))
             xp = xp + ff(xp)
         return self.norm(xs).view(b, n, p, d)
