@@ -16,6 +16,8 @@ sample and iteration) in fp32 on the same weights, and reports ``speedup_vs_refe
 (best of ours in ``--precision`` vs best of the reference style in fp32). The timed plans of the
 two alternate, ours then the reference's, ``--repeats`` times: the JSON also gives each pair's
 ratio and their median, which a machine whose speed drifts during the run moves less.
+``speedup_vs_reference_style_at_peak`` is the ceiling of that ratio on the machine: the reference's
+seconds over the time our FLOPs would take at the matmul peak of ``--precision``.
 ``peak_memory_bytes`` is ours (ru_maxrss on CPU, read after our warm-up plan and before any
 reference plan; torch.cuda.max_memory_allocated on CUDA).
 
@@ -322,6 +324,9 @@ def main(argv: list[str] | None = None) -> dict:
         "speedup_vs_reference_style_pairs": [round(x, 3) for x in pairs] if pairs else None,
         "speedup_vs_reference_style_median_pair": round(statistics.median(pairs), 3) if pairs else None,
         "flops_ratio_reference_over_ours": round(reference["flops_per_plan"] / plan_flops, 3) if reference else None,
+        # the most our plan could gain here: the reference's best seconds over our FLOPs at the matmul
+        # peak of --precision (speedup_vs_reference_style = this x fraction_of_matmul_peak)
+        "speedup_vs_reference_style_at_peak": round(min(ref_times) * peak / plan_flops, 3) if reference else None,
         "machine": {"device": str(device), "malloc_tuned": malloc_tuned(), "torch": torch.__version__,
                     "threads": torch.get_num_threads(), "cpu": platform.processor() or platform.machine(),
                     "gpu": torch.cuda.get_device_name(device) if device.type == "cuda" else None},

@@ -43,6 +43,11 @@ def test_plan_speed_prints_json(capsys):
     assert len(out["speedup_vs_reference_style_pairs"]) == len(out["seconds_per_plan_all"]) == 1
     assert out["speedup_vs_reference_style_median_pair"] > 0
     assert out["speedup_vs_reference_style"] == out["speedup_vs_reference_style_pairs"][0]
+    # the ceiling at the peak: the measured ratio is the ceiling times our fraction of the peak
+    ceiling = out["reference_style"]["seconds_per_plan"] * out["matmul_peak_flops"] / out["flops_per_plan"]
+    assert out["speedup_vs_reference_style_at_peak"] == pytest.approx(ceiling, rel=1e-2)
+    assert out["speedup_vs_reference_style"] == pytest.approx(
+        out["speedup_vs_reference_style_at_peak"] * out["fraction_of_matmul_peak"], rel=1e-2, abs=1e-2)
     # the peak kept is the higher of the measurements before and after the plans
     assert out["matmul_peak_flops"] == max(out["matmul_peak_flops_before_after"]["bf16"])
 
