@@ -5,7 +5,8 @@ step is a subprocess with its own time limit, and the whole run has a total budg
 starts only while it leaves ``--min-step-s`` of the budget, and runs for at most what is left.
 After every step it rewrites (atomically) ``OUT/gpu_figures.json``: the machine, each step's
 command line, exit status, wall time and JSON (the benchmark's last stdout line, or the run's
-``results.json`` fields). Every step's output also goes to ``OUT/gpu_figures.log``. A step that
+``results.json`` fields). At the end it adds ``targets``: each numeric target of the issues
+(below), the value its step measured and whether it is met. Every step's output also goes to ``OUT/gpu_figures.log``. A step that
 fails or runs out of time is recorded, and the next one still runs.
 
 Steps, most needed first (the issue each figure is for):
@@ -165,6 +166,34 @@ def build_steps(device: str, smoke: bool, work: Path) -> list[Step]:
     ]
 
 
+#: the issues' numeric targets, read from the steps' JSON: (step, what, the value's path, comparison, bound)
+TARGETS = (
+    ("plan_paper_cem", "a paper-size plan in under 2 s", ("seconds_per_plan",), "<", 2.0),
+    ("train_paper", "paper-size training at least 5x the reference-style step", ("speedup_vs_reference",), ">=", 5.0),
+    ("plan_quality_paper", "the best planner at least 2x faster than TorchRL's CEM at equal cost",
+     ("planners", "*", "speedup_at_equal_cost"), ">=", 2.0),
+    ("plan_anchor_reference", "the anchor plan at least 5x --reference-style", ("speedup_vs_reference_style",), ">=", 5.0),
+)
+
+
+def target_verdicts(steps: dict) -> dict:
+    """Each target's measured value and whether it is met; ``met`` is None where its step gave no value
+    (not run, failed, or no planner matched). ``*`` in a path takes the best over that level."""
+    verdicts = {}
+    for step, what, path, op, bound in TARGETS:
+        values = [(steps.get(step) or {}).get("json")]
+        for key in path:
+            if key == "*":
+                values = [v for d in values if isinstance(d, dict) for v in d.values()]
+            else:
+                values = [d.get(key) for d in values if isinstance(d, dict)]
+        values = [v for v in values if isinstance(v, (int, float))]
+        value = (min(values) if op == "<" else max(values)) if values else None
+        met = None if value is None else (value < bound if op == "<" else value >= bound)
+        verdicts[step] = {"target": what, "value": value, "bound": f"{op} {bound:g}", "met": met}
+    return verdicts
+
+
 def last_json(text: str) -> dict | None:
     for line in reversed(text.strip().splitlines()):
         line = line.strip()
@@ -275,8 +304,10 @@ def run_steps(args, out: Path, work: Path) -> dict:
             print(json.dumps({"step": step.name, "rc": done["rc"], "wall_s": done.get("wall_s")}), flush=True)
             write_json(out / "gpu_figures.json", report)
     report["ok"] = all(s["rc"] == 0 for s in report["steps"].values())
+    report["targets"] = target_verdicts(report["steps"])
     write_json(out / "gpu_figures.json", report)
-    print(json.dumps({"ok": report["ok"], "steps": {k: v["rc"] for k, v in report["steps"].items()}}), flush=True)
+    print(json.dumps({"ok": report["ok"], "steps": {k: v["rc"] for k, v in report["steps"].items()},
+                      "targets_met": {k: v["met"] for k, v in report["targets"].items()}}), flush=True)
     return report
 
 

@@ -112,6 +112,27 @@ def test_the_budget_skips_the_steps_it_cannot_fit(tmp_path, monkeypatch):
         gpu_figures.main(["--out", str(tmp_path), "--only", "nope"])
 
 
+def test_target_verdicts_read_each_step_s_value_and_say_whether_it_is_met():
+    steps = {
+        "plan_paper_cem": {"json": {"seconds_per_plan": 1.4}},
+        "train_paper": {"json": {"speedup_vs_reference": 4.9}},
+        # the best planner counts; a planner that never matched (None) is skipped
+        "plan_quality_paper": {"json": {"planners": {"gd": {"speedup_at_equal_cost": 3.1},
+                                                      "mppi": {"speedup_at_equal_cost": None},
+                                                      "icem": {"speedup_at_equal_cost": 1.2}}}},
+        "plan_anchor_reference": {"rc": "timeout", "json": None},
+    }
+    got = gpu_figures.target_verdicts(steps)
+    assert {k: (v["value"], v["met"]) for k, v in got.items()} == {
+        "plan_paper_cem": (1.4, True), "train_paper": (4.9, False), "plan_quality_paper": (3.1, True),
+        "plan_anchor_reference": (None, None)}
+    assert got["plan_paper_cem"]["bound"] == "< 2" and got["train_paper"]["bound"] == ">= 5"
+    slow = gpu_figures.target_verdicts({"plan_paper_cem": {"json": {"seconds_per_plan": 2.0}},
+                                        "plan_quality_paper": {"json": {"planners": {"gd": {"speedup_at_equal_cost": None}}}}})
+    assert slow["plan_paper_cem"]["met"] is False and slow["plan_quality_paper"]["met"] is None
+    assert slow["train_paper"]["met"] is None  # a step that did not run
+
+
 def test_smoke_runs_the_device_steps_for_real_here(tmp_path):
     """Two steps of the smoke for real (the whole smoke, about 7 minutes here, is in docs/scale.md): a real
     benchmark subprocess from the repository root, its JSON read back."""
@@ -123,6 +144,9 @@ def test_smoke_runs_the_device_steps_for_real_here(tmp_path):
     assert s["environment"]["json"]["cuda_available"] in (True, False) and s["environment"]["json"]["torchrl"]
     plan = s["plan_paper_cem"]["json"]
     assert plan["seconds_per_plan"] > 0 and plan["config"]["precision"] == "bf16" and plan["machine"]["device"] == "cpu"
+    # the run's own verdicts: the plan's target read from its JSON, the steps not run left open
+    assert report["targets"]["plan_paper_cem"]["value"] == plan["seconds_per_plan"]
+    assert report["targets"]["train_paper"]["met"] is None
 
 
 def test_a_time_out_ends_the_processes_the_step_started(tmp_path, monkeypatch):
