@@ -171,20 +171,21 @@ TARGETS = (
     ("plan_paper_cem", "a paper-size plan in under 2 s", ("seconds_per_plan",), "<", 2.0),
     ("train_paper", "paper-size training at least 5x the reference-style step", ("speedup_vs_reference",), ">=", 5.0),
     ("plan_quality_paper", "the best planner at least 2x faster than TorchRL's CEM at equal cost",
-     ("planners", "*", "speedup_at_equal_cost"), ">=", 2.0),
+     ("planners", "ours", "speedup_at_equal_cost"), ">=", 2.0),
     ("plan_anchor_reference", "the anchor plan at least 5x --reference-style", ("speedup_vs_reference_style",), ">=", 5.0),
 )
 
 
 def target_verdicts(steps: dict) -> dict:
     """Each target's measured value and whether it is met; ``met`` is None where its step gave no value
-    (not run, failed, or no planner matched). ``*`` in a path takes the best over that level."""
+    (not run, failed, or no planner matched). ``ours`` in a path takes the best of our planners: every
+    entry of that level but ``cem``, which is TorchRL's CEM itself at other budgets."""
     verdicts = {}
     for step, what, path, op, bound in TARGETS:
         values = [(steps.get(step) or {}).get("json")]
         for key in path:
-            if key == "*":
-                values = [v for d in values if isinstance(d, dict) for v in d.values()]
+            if key == "ours":
+                values = [v for d in values if isinstance(d, dict) for name, v in d.items() if name != "cem"]
             else:
                 values = [d.get(key) for d in values if isinstance(d, dict)]
         values = [v for v in values if isinstance(v, (int, float))]

@@ -116,8 +116,9 @@ def test_target_verdicts_read_each_step_s_value_and_say_whether_it_is_met():
     steps = {
         "plan_paper_cem": {"json": {"seconds_per_plan": 1.4}},
         "train_paper": {"json": {"speedup_vs_reference": 4.9}},
-        # the best planner counts; a planner that never matched (None) is skipped
-        "plan_quality_paper": {"json": {"planners": {"gd": {"speedup_at_equal_cost": 3.1},
+        # the best of ours counts (not TorchRL's CEM at fewer iterations); one that never matched is skipped
+        "plan_quality_paper": {"json": {"planners": {"cem": {"speedup_at_equal_cost": 4.0},
+                                                      "gd": {"speedup_at_equal_cost": 3.1},
                                                       "mppi": {"speedup_at_equal_cost": None},
                                                       "icem": {"speedup_at_equal_cost": 1.2}}}},
         "plan_anchor_reference": {"rc": "timeout", "json": None},
