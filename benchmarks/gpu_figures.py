@@ -166,30 +166,32 @@ def build_steps(device: str, smoke: bool, work: Path) -> list[Step]:
     ]
 
 
-#: the issues' numeric targets, read from the steps' JSON: (step, what, the value's path, comparison, bound)
+def best_of_ours(quality: dict):
+    """plan_quality's best ``speedup_at_equal_cost`` among our planners: every row but ``cem``, which
+    is TorchRL's CEM itself at other budgets; None where none matched."""
+    values = [row.get("speedup_at_equal_cost") for name, row in (quality.get("planners") or {}).items() if name != "cem"]
+    values = [v for v in values if v is not None]
+    return max(values) if values else None
+
+
+#: the issues' numeric targets: (step, what, the value from the step's JSON, comparison, bound)
 TARGETS = (
-    ("plan_paper_cem", "a paper-size plan in under 2 s", ("seconds_per_plan",), "<", 2.0),
-    ("train_paper", "paper-size training at least 5x the reference-style step", ("speedup_vs_reference",), ">=", 5.0),
-    ("plan_quality_paper", "the best planner at least 2x faster than TorchRL's CEM at equal cost",
-     ("planners", "ours", "speedup_at_equal_cost"), ">=", 2.0),
-    ("plan_anchor_reference", "the anchor plan at least 5x --reference-style", ("speedup_vs_reference_style",), ">=", 5.0),
+    ("plan_paper_cem", "a paper-size plan in under 2 s", lambda j: j.get("seconds_per_plan"), "<", 2.0),
+    ("train_paper", "paper-size training at least 5x the reference-style step",
+     lambda j: j.get("speedup_vs_reference"), ">=", 5.0),
+    ("plan_quality_paper", "the best planner at least 2x faster than TorchRL's CEM at equal cost", best_of_ours, ">=", 2.0),
+    ("plan_anchor_reference", "the anchor plan at least 5x --reference-style",
+     lambda j: j.get("speedup_vs_reference_style"), ">=", 5.0),
 )
 
 
 def target_verdicts(steps: dict) -> dict:
     """Each target's measured value and whether it is met; ``met`` is None where its step gave no value
-    (not run, failed, or no planner matched). ``ours`` in a path takes the best of our planners: every
-    entry of that level but ``cem``, which is TorchRL's CEM itself at other budgets."""
+    (not run, failed, or no planner matched)."""
     verdicts = {}
-    for step, what, path, op, bound in TARGETS:
-        values = [(steps.get(step) or {}).get("json")]
-        for key in path:
-            if key == "ours":
-                values = [v for d in values if isinstance(d, dict) for name, v in d.items() if name != "cem"]
-            else:
-                values = [d.get(key) for d in values if isinstance(d, dict)]
-        values = [v for v in values if isinstance(v, (int, float))]
-        value = (min(values) if op == "<" else max(values)) if values else None
+    for step, what, value_of, op, bound in TARGETS:
+        result = (steps.get(step) or {}).get("json")
+        value = value_of(result) if isinstance(result, dict) else None
         met = None if value is None else (value < bound if op == "<" else value >= bound)
         verdicts[step] = {"target": what, "value": value, "bound": f"{op} {bound:g}", "met": met}
     return verdicts
